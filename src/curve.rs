@@ -1,0 +1,180 @@
+//! The force–depth curve of one penetration: what the solver produces and the analysis reads.
+//!
+//! One sample per window of intruder travel (`solver.sample_travel`), forces averaged over
+//! the window. CSV form (DESIGN.md "Outputs of a run"), SI units, floats written in the
+//! shortest form that reads back to the same bits:
+//!
+//! ```text
+//! depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+/// The CSV header of a curve.
+pub const CSV_HEADER: &str =
+    "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n";
+
+/// One sample of a curve.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CurveSample {
+    /// Depth h = z_s − z_bottom of the intruder's bottom face below the free surface, m
+    /// (negative while it is still above the surface).
+    pub depth_m: f64,
+    /// Vertical force on the bottom face, N, positive up (resisting).
+    pub f_bottom_n: f64,
+    /// Σ over lateral contacts of |normal component|, N.
+    pub f_lat_normal_n: f64,
+    /// Σ over lateral contacts of |in-plane component|, N.
+    pub f_lat_tangential_n: f64,
+    /// Vertical resultant on the side faces, N.
+    pub f_lateral_z_n: f64,
+    /// Vertical resultant on the whole intruder, N.
+    pub f_total_z_n: f64,
+}
+
+impl CurveSample {
+    fn values(&self) -> [f64; 6] {
+        [
+            self.depth_m,
+            self.f_bottom_n,
+            self.f_lat_normal_n,
+            self.f_lat_tangential_n,
+            self.f_lateral_z_n,
+            self.f_total_z_n,
+        ]
+    }
+}
+
+/// A force–depth curve.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Curve {
+    pub samples: Vec<CurveSample>,
+}
+
+/// A curve file that cannot be read.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CurveError {
+    #[error("the curve is empty (no header)")]
+    Empty,
+    #[error("wrong header: expected `{CSV_HEADER}`, found `{0}`")]
+    Header(String),
+    #[error("line {line}: expected 6 comma-separated values, found {found}")]
+    Columns { line: usize, found: usize },
+    #[error("line {line}, column `{column}`: `{text}` is not a finite number")]
+    Value {
+        line: usize,
+        column: &'static str,
+        text: String,
+    },
+}
+
+const COLUMNS: [&str; 6] = [
+    "depth_m",
+    "f_bottom_n",
+    "f_lat_normal_n",
+    "f_lat_tangential_n",
+    "f_lateral_z_n",
+    "f_total_z_n",
+];
+
+impl Curve {
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+
+    /// The CSV text, header first.
+    pub fn to_csv(&self) -> String {
+        let mut s = String::with_capacity(64 * (self.samples.len() + 1));
+        s.push_str(CSV_HEADER);
+        s.push('\n');
+        for sample in &self.samples {
+            let v = sample.values();
+            s.push_str(&format!(
+                "{},{},{},{},{},{}\n",
+                v[0], v[1], v[2], v[3], v[4], v[5]
+            ));
+        }
+        s
+    }
+
+    /// Reads the CSV text; every value must be a finite number.
+    pub fn from_csv(text: &str) -> Result<Curve, CurveError> {
+        let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+        let (_, header) = lines.next().ok_or(CurveError::Empty)?;
+        if header.trim() != CSV_HEADER {
+            return Err(CurveError::Header(header.trim().to_string()));
+        }
+        let mut samples = Vec::new();
+        for (k, line) in lines {
+            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+            if fields.len() != 6 {
+                return Err(CurveError::Columns {
+                    line: k + 1,
+                    found: fields.len(),
+                });
+            }
+            let mut v = [0.0; 6];
+            for c in 0..6 {
+                v[c] = fields[c]
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| CurveError::Value {
+                        line: k + 1,
+                        column: COLUMNS[c],
+                        text: fields[c].to_string(),
+                    })?;
+            }
+            samples.push(CurveSample {
+                depth_m: v[0],
+                f_bottom_n: v[1],
+                f_lat_normal_n: v[2],
+                f_lat_tangential_n: v[3],
+                f_lateral_z_n: v[4],
+                f_total_z_n: v[5],
+            });
+        }
+        Ok(Curve { samples })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_round_trip_is_bit_exact() {
+        let c = Curve {
+            samples: vec![CurveSample {
+                depth_m: 0.1 + 0.2,
+                f_bottom_n: 1.0 / 3.0,
+                f_lat_normal_n: 1e-300,
+                f_lat_tangential_n: -0.0,
+                f_lateral_z_n: 123456.789,
+                f_total_z_n: f64::MIN_POSITIVE,
+            }],
+        };
+        let back = Curve::from_csv(&c.to_csv()).unwrap();
+        assert_eq!(back, c);
+    }
+
+    #[test]
+    fn bad_csv_names_the_problem() {
+        assert_eq!(Curve::from_csv(""), Err(CurveError::Empty));
+        assert!(matches!(Curve::from_csv("a,b\n"), Err(CurveError::Header(_))));
+        let nan = format!("{CSV_HEADER}\n0.1,NaN,0,0,0,0\n");
+        assert!(matches!(
+            Curve::from_csv(&nan),
+            Err(CurveError::Value {
+                column: "f_bottom_n",
+                ..
+            })
+        ));
+        let short = format!("{CSV_HEADER}\n0.1,2\n");
+        assert!(matches!(Curve::from_csv(&short), Err(CurveError::Columns { .. })));
+    }
+}

@@ -1,0 +1,344 @@
+//! Hertz–Mindlin contact with tangential history and Coulomb sliding (LIGGGHTS'
+//! `hertz tangential history`), split Yade-style into geometry, physics and law.
+//!
+//! Geometry (where do two bodies touch): overlap δ = R_i + R_j − |x_i − x_j| > 0 and the unit
+//! normal n = (x_i − x_j)/|x_i − x_j| pointing from j to i (from the rigid body to the grain
+//! for walls and the intruder).
+//!
+//! Physics (the contact's parameters), with R* = R_i R_j/(R_i + R_j) (R_i against a body),
+//! m* = m_i m_j/(m_i + m_j) (m_i against a body):
+//!
+//! ```text
+//!   E* = E / (2 (1 − ν²))          G* = G / (2 (2 − ν)),   G = E / (2 (1 + ν))
+//!   S_n = 2 E* √(R* δ)             S_t = 8 G* √(R* δ)
+//!   F_n,el = (4/3) E* √R* δ^{3/2} = (2/3) S_n δ
+//!   β = ln e / √(ln² e + π²)                       ("liggghts" damping)
+//!   γ_n = −2 √(5/6) β √(S_n m*)    γ_t = −2 √(5/6) β √(S_t m*)
+//! ```
+//!
+//! Law (what force results), v the velocity of i's contact point relative to j's:
+//!
+//! ```text
+//!   v_n = (v·n) n,   v_t = v − v_n
+//!   F_n = F_n,el − γ_n (v·n)                        (along n; > 0 pushes i away from j)
+//!   ξ ← ξ + v_t Δt,  then ξ ← ξ − (ξ·n) n           (history, kept in the tangent plane)
+//!   F_t = −S_t ξ − γ_t v_t                          if |S_t ξ| ≤ μ |F_n|   (sticking)
+//!   F_t = −μ |F_n| ξ/|ξ|,  ξ ← −F_t / S_t            otherwise            (sliding, undamped)
+//!   force on i: F_n n + F_t;   torque on i: −R_i n × F_t,  on j: −R_j n × F_t
+//! ```
+//!
+//! The paper prints K_n = (3/4) E* √R* (a misprint of Hertz's 4/3), a G* unlike Mindlin's and
+//! a Kuwabara–Kono normal damping; these are the standard forms, as in LIGGGHTS.
+
+use super::vec3::Vec3;
+
+/// Where two bodies touch: the unit normal (from the other body to this grain) and the overlap.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Touch {
+    /// Unit contact normal, pointing from the other body towards the grain.
+    pub normal: Vec3,
+    /// Overlap δ > 0, m.
+    pub overlap: f64,
+}
+
+/// Geometry: two spheres (centres m, radii m). `None` when they do not overlap.
+#[inline(always)]
+pub fn sphere_sphere(xi: Vec3, xj: Vec3, ri: f64, rj: f64) -> Option<Touch> {
+    let d = xi - xj;
+    let r2 = d.norm2();
+    let rsum = ri + rj;
+    if r2 >= rsum * rsum || r2 == 0.0 {
+        return None;
+    }
+    let r = r2.sqrt();
+    Some(Touch {
+        normal: d * (1.0 / r),
+        overlap: rsum - r,
+    })
+}
+
+/// Geometry: a sphere (centre m, radius m) against the plane through `point` with unit
+/// `normal` pointing into the free side. `None` when they do not overlap.
+#[inline(always)]
+pub fn sphere_plane(centre: Vec3, radius: f64, point: Vec3, normal: Vec3) -> Option<Touch> {
+    let gap = (centre - point).dot(normal);
+    let overlap = radius - gap;
+    (overlap > 0.0).then_some(Touch { normal, overlap })
+}
+
+/// The constants of one kind of contact (grain–grain, grain–wall, grain–intruder).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ContactLaw {
+    /// Effective Young's modulus E*, Pa.
+    pub e_star: f64,
+    /// Effective shear modulus G*, Pa.
+    pub g_star: f64,
+    /// −2 √(5/6) β ≥ 0, dimensionless: γ = damping · √(S m*).
+    pub damping: f64,
+    /// √(S_t / S_n) = √(4 G* / E*), dimensionless: γ_t = γ_n · this.
+    pub shear_damping_ratio: f64,
+    /// Coulomb friction coefficient μ.
+    pub friction: f64,
+}
+
+impl ContactLaw {
+    /// A law from the material constants: E (Pa), ν, β (≤ 0) and μ.
+    pub fn new(youngs_modulus: f64, poisson_ratio: f64, beta: f64, friction: f64) -> Self {
+        let nu = poisson_ratio;
+        let e_star = youngs_modulus / (2.0 * (1.0 - nu * nu));
+        let shear_modulus = youngs_modulus / (2.0 * (1.0 + nu));
+        let g_star = shear_modulus / (2.0 * (2.0 - nu));
+        ContactLaw {
+            e_star,
+            g_star,
+            damping: -2.0 * (5.0f64 / 6.0).sqrt() * beta,
+            shear_damping_ratio: (4.0 * g_star / e_star).sqrt(),
+            friction,
+        }
+    }
+
+    /// The same law with another friction coefficient.
+    pub fn with_friction(mut self, friction: f64) -> Self {
+        self.friction = friction;
+        self
+    }
+}
+
+/// Physics: the parameters of one contact at overlap δ.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ContactPhysics {
+    /// Normal stiffness S_n, N/m.
+    pub s_n: f64,
+    /// Tangential stiffness S_t, N/m.
+    pub s_t: f64,
+    /// Normal damping γ_n, N·s/m.
+    pub gamma_n: f64,
+    /// Tangential damping γ_t, N·s/m.
+    pub gamma_t: f64,
+    /// Elastic normal force (4/3) E* √R* δ^{3/2}, N.
+    pub f_n_elastic: f64,
+}
+
+/// Physics of a contact with effective radius `r_eff` (m), effective mass `m_eff` (kg) and
+/// overlap `overlap` (m).
+#[inline(always)]
+pub fn contact_physics(law: &ContactLaw, r_eff: f64, m_eff: f64, overlap: f64) -> ContactPhysics {
+    let sqrt_rd = (r_eff * overlap).sqrt();
+    let s_n = 2.0 * law.e_star * sqrt_rd;
+    let s_t = 8.0 * law.g_star * sqrt_rd;
+    let gamma_n = law.damping * (s_n * m_eff).sqrt();
+    ContactPhysics {
+        s_n,
+        s_t,
+        gamma_n,
+        gamma_t: gamma_n * law.shear_damping_ratio,
+        f_n_elastic: (2.0 / 3.0) * s_n * overlap,
+    }
+}
+
+/// The force of a contact on the grain (body i), and its tangential part (for torques).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ContactForce {
+    /// Total force on i, N.
+    pub force: Vec3,
+    /// Tangential part F_t, N.
+    pub tangential: Vec3,
+    /// Signed normal force F_n along the normal (> 0 repulsive), N.
+    pub normal: f64,
+    /// Whether the contact slid this step.
+    pub sliding: bool,
+}
+
+/// Law: the force from a contact's physics, its normal, the relative velocity `v_rel` (m/s)
+/// of i's contact point with respect to j's, and the tangential spring `xi` (m), updated.
+#[inline(always)]
+pub fn hertz_mindlin(
+    law: &ContactLaw,
+    phys: &ContactPhysics,
+    normal: Vec3,
+    v_rel: Vec3,
+    xi: &mut Vec3,
+    dt: f64,
+) -> ContactForce {
+    let vn = v_rel.dot(normal);
+    let vt = v_rel - normal * vn;
+    let f_n = phys.f_n_elastic - phys.gamma_n * vn;
+
+    let mut spring = *xi + vt * dt;
+    spring -= normal * spring.dot(normal);
+    let f_spring = spring * (-phys.s_t);
+    let f_spring2 = f_spring.norm2();
+    let limit = law.friction * f_n.abs();
+    let (tangential, sliding) = if f_spring2 > limit * limit {
+        let mag = f_spring2.sqrt();
+        let ft = f_spring * (limit / mag);
+        spring = ft * (-1.0 / phys.s_t);
+        (ft, true)
+    } else {
+        (f_spring - vt * phys.gamma_t, false)
+    };
+    *xi = spring;
+    ContactForce {
+        force: normal * f_n + tangential,
+        tangential,
+        normal: f_n,
+        sliding,
+    }
+}
+
+/// Relative velocity of grain i's contact point against grain j's (normal n from j to i).
+#[inline(always)]
+pub fn relative_velocity_pair(
+    vi: Vec3,
+    vj: Vec3,
+    wi: Vec3,
+    wj: Vec3,
+    ri: f64,
+    rj: f64,
+    normal: Vec3,
+) -> Vec3 {
+    (vi - vj) - (wi * ri + wj * rj).cross(normal)
+}
+
+/// Relative velocity of a grain's contact point against a rigid body moving at `v_body`
+/// (normal n from the body to the grain).
+#[inline(always)]
+pub fn relative_velocity_body(v: Vec3, w: Vec3, r: f64, normal: Vec3, v_body: Vec3) -> Vec3 {
+    v - (w * r).cross(normal) - v_body
+}
+
+/// β of the LIGGGHTS/LAMMPS damping: ln e / √(ln² e + π²), dimensionless, ≤ 0.
+pub fn beta_liggghts(restitution: f64) -> f64 {
+    let l = restitution.ln();
+    l / (l * l + std::f64::consts::PI.powi(2)).sqrt()
+}
+
+/// The restitution a binary Hertz collision with this damping form and β produces
+/// (independent of impact speed and of the material: in units where the collision is
+/// s'' = −s^{3/2} + √5 β s^{1/4} s', s(0) = 0, s'(0) = 1, it is −s' when s returns to 0).
+pub fn restitution_of_beta(beta: f64) -> f64 {
+    let c = 5.0f64.sqrt() * beta;
+    let accel = |s: f64, v: f64| {
+        let sp = s.max(0.0);
+        -sp * sp.sqrt() + c * sp.sqrt().sqrt() * v
+    };
+    let h = 2e-4;
+    let (mut s, mut v) = (0.0f64, 1.0f64);
+    for _ in 0..1_000_000 {
+        let (k1s, k1v) = (v, accel(s, v));
+        let (k2s, k2v) = (v + 0.5 * h * k1v, accel(s + 0.5 * h * k1s, v + 0.5 * h * k1v));
+        let (k3s, k3v) = (v + 0.5 * h * k2v, accel(s + 0.5 * h * k2s, v + 0.5 * h * k2v));
+        let (k4s, k4v) = (v + h * k3v, accel(s + h * k3s, v + h * k3v));
+        let s_new = s + h / 6.0 * (k1s + 2.0 * k2s + 2.0 * k3s + k4s);
+        let v_new = v + h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
+        if s_new <= 0.0 && v_new < 0.0 {
+            // interpolate the exit velocity at s = 0
+            let f = s / (s - s_new);
+            return -(v + f * (v_new - v));
+        }
+        if v_new >= 0.0 && s_new <= 0.0 {
+            return 0.0; // captured: the grains stick
+        }
+        s = s_new;
+        v = v_new;
+    }
+    0.0
+}
+
+/// β for which a Hertz collision rebounds with exactly `restitution` (bisection on
+/// [`restitution_of_beta`]); the "exact" damping of DESIGN.md §2.
+pub fn beta_exact(restitution: f64) -> f64 {
+    if restitution >= 1.0 {
+        return 0.0;
+    }
+    let (mut lo, mut hi) = (-5.0f64, 0.0f64); // e(lo) < restitution < e(hi) = 1
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if restitution_of_beta(mid) < restitution {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn law(mu: f64) -> ContactLaw {
+        ContactLaw::new(48.8e6, 0.3, beta_liggghts(0.5), mu)
+    }
+
+    #[test]
+    fn sphere_sphere_geometry() {
+        let t = sphere_sphere(Vec3::new(0.0, 0.0, 1.9), Vec3::ZERO, 1.0, 1.0).unwrap();
+        assert!((t.overlap - 0.1).abs() < 1e-12);
+        assert_eq!(t.normal, Vec3::new(0.0, 0.0, 1.0));
+        assert!(sphere_sphere(Vec3::new(2.0, 0.0, 0.0), Vec3::ZERO, 1.0, 1.0).is_none());
+    }
+
+    #[test]
+    fn sphere_plane_geometry() {
+        let n = Vec3::new(0.0, 0.0, 1.0);
+        let t = sphere_plane(Vec3::new(5.0, 3.0, 0.9), 1.0, Vec3::ZERO, n).unwrap();
+        assert!((t.overlap - 0.1).abs() < 1e-12);
+        assert!(sphere_plane(Vec3::new(0.0, 0.0, 1.1), 1.0, Vec3::ZERO, n).is_none());
+    }
+
+    #[test]
+    fn hertz_force_is_four_thirds() {
+        let l = law(0.5);
+        let (r, d) = (1e-3, 1e-5);
+        let p = contact_physics(&l, r, 1e-5, d);
+        let hertz = 4.0 / 3.0 * l.e_star * r.sqrt() * d.powf(1.5);
+        assert!((p.f_n_elastic - hertz).abs() < 1e-12 * hertz);
+    }
+
+    #[test]
+    fn coulomb_limit_sticks_below_and_slides_above() {
+        let l = law(0.5);
+        let n = Vec3::new(0.0, 0.0, 1.0);
+        let p = contact_physics(&l, 1e-3, 1e-5, 1e-5);
+        let limit = 0.5 * p.f_n_elastic;
+        // a spring just below the limit sticks, and the force is the spring force
+        let mut xi = Vec3::new(0.99 * limit / p.s_t, 0.0, 0.0);
+        let f = hertz_mindlin(&l, &p, n, Vec3::ZERO, &mut xi, 1e-6);
+        assert!(!f.sliding);
+        assert!((f.tangential.x + 0.99 * limit).abs() < 1e-12 * limit);
+        // above it the force is capped at mu F_n and the spring reset to match
+        let mut xi = Vec3::new(3.0 * limit / p.s_t, 0.0, 0.0);
+        let f = hertz_mindlin(&l, &p, n, Vec3::ZERO, &mut xi, 1e-6);
+        assert!(f.sliding);
+        assert!((f.tangential.norm() - limit).abs() < 1e-12 * limit);
+        assert!((xi.x * p.s_t - limit).abs() < 1e-9 * limit);
+    }
+
+    #[test]
+    fn history_stays_in_the_tangent_plane() {
+        let l = law(0.5);
+        let n = Vec3::new(0.0, 0.6, 0.8);
+        let p = contact_physics(&l, 1e-3, 1e-5, 1e-5);
+        let mut xi = Vec3::new(1e-7, 0.0, 1e-7);
+        hertz_mindlin(&l, &p, n, Vec3::new(0.01, 0.02, 0.03), &mut xi, 1e-6);
+        assert!(xi.dot(n).abs() < 1e-20);
+    }
+
+    #[test]
+    fn liggghts_restitution_is_close_to_but_not_e() {
+        for e in [0.3, 0.5, 0.9] {
+            let got = restitution_of_beta(beta_liggghts(e));
+            assert!((got - e).abs() / e < 0.15, "e = {e}: {got}");
+            assert!((got - e).abs() / e > 1e-3, "e = {e}: {got} should differ");
+        }
+    }
+
+    #[test]
+    fn exact_beta_reproduces_e() {
+        for e in [0.3, 0.5, 0.9] {
+            let got = restitution_of_beta(beta_exact(e));
+            assert!((got - e).abs() < 1e-4, "e = {e}: {got}");
+        }
+    }
+}

@@ -1,0 +1,104 @@
+//! Grain state as a structure of arrays: one flat `Vec` per quantity, indexed by grain.
+//!
+//! Spheres of one material: mass m = ρ (4/3) π R³, moment of inertia I = (2/5) m R².
+//! Grains are reordered along the cell grid at neighbour-list rebuilds for cache locality;
+//! `id` keeps each grain's identity across reorderings.
+
+use super::vec3::Vec3;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+/// All grains of a simulation.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Grains {
+    /// Centre positions, m.
+    pub pos: Vec<Vec3>,
+    /// Velocities, m/s.
+    pub vel: Vec<Vec3>,
+    /// Angular velocities, rad/s.
+    pub omega: Vec<Vec3>,
+    /// Total force of the last force pass (contacts + gravity), N.
+    pub force: Vec<Vec3>,
+    /// Total torque of the last force pass, N·m.
+    pub torque: Vec<Vec3>,
+    /// Radii, m.
+    pub radius: Vec<f64>,
+    /// Masses, kg.
+    pub mass: Vec<f64>,
+    /// 1/m, 1/kg.
+    pub inv_mass: Vec<f64>,
+    /// 1/I, 1/(kg·m²); 0 locks the rotation (tests use this).
+    pub inv_inertia: Vec<f64>,
+    /// Identity of each grain, stable across reorderings.
+    pub id: Vec<u32>,
+}
+
+impl Grains {
+    pub fn len(&self) -> usize {
+        self.pos.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.pos.is_empty()
+    }
+
+    /// Adds a grain at rest of radius `radius` (m) and material density `density` (kg/m³).
+    pub fn push(&mut self, pos: Vec3, radius: f64, density: f64) {
+        let mass = density * 4.0 / 3.0 * PI * radius.powi(3);
+        let inertia = 0.4 * mass * radius * radius;
+        self.id.push(self.pos.len() as u32);
+        self.pos.push(pos);
+        self.vel.push(Vec3::ZERO);
+        self.omega.push(Vec3::ZERO);
+        self.force.push(Vec3::ZERO);
+        self.torque.push(Vec3::ZERO);
+        self.radius.push(radius);
+        self.mass.push(mass);
+        self.inv_mass.push(1.0 / mass);
+        self.inv_inertia.push(1.0 / inertia);
+    }
+
+    /// Reorders every array so that new grain k is old grain `order[k]`.
+    pub fn permute(&mut self, order: &[u32]) {
+        fn apply<T: Copy + Send + Sync>(v: &mut Vec<T>, order: &[u32]) {
+            let old = std::mem::take(v);
+            *v = order.iter().map(|&k| old[k as usize]).collect();
+        }
+        apply(&mut self.pos, order);
+        apply(&mut self.vel, order);
+        apply(&mut self.omega, order);
+        apply(&mut self.force, order);
+        apply(&mut self.torque, order);
+        apply(&mut self.radius, order);
+        apply(&mut self.mass, order);
+        apply(&mut self.inv_mass, order);
+        apply(&mut self.inv_inertia, order);
+        apply(&mut self.id, order);
+    }
+
+    /// Translational plus rotational kinetic energy, J (summed in grain order).
+    pub fn kinetic_energy(&self) -> f64 {
+        (0..self.len())
+            .map(|k| {
+                let rot = if self.inv_inertia[k] > 0.0 {
+                    self.omega[k].norm2() / self.inv_inertia[k]
+                } else {
+                    0.0
+                };
+                0.5 * (self.mass[k] * self.vel[k].norm2() + rot)
+            })
+            .sum()
+    }
+
+    /// Potential energy Σ m g (z − R) above the floor z = 0, J, for gravity `g` (m/s²).
+    pub fn potential_energy(&self, g: f64) -> f64 {
+        (0..self.len())
+            .map(|k| self.mass[k] * g * (self.pos[k].z - self.radius[k]).max(0.0))
+            .sum()
+    }
+
+    /// Total volume of the grains, m³.
+    pub fn volume(&self) -> f64 {
+        self.radius.iter().map(|r| 4.0 / 3.0 * PI * r.powi(3)).sum()
+    }
+}

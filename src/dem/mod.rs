@@ -1,0 +1,89 @@
+//! The DEM solver: synchronous and pure (no I/O, no async, no database).
+//!
+//! Spheres with Hertz–Mindlin contacts ([`contact`]), a box container and a rigid intruder
+//! ([`intruder`]), a deterministic parallel step ([`world`]), bed preparation ([`bed`]) and
+//! the penetration protocol ([`penetration`]). Input is a validated [`crate::spec::RunSpec`];
+//! output a [`crate::curve::Curve`] and run metrics. Callers do the I/O (files, HTTP).
+//!
+//! Time step (paper Eqs. 4–5):
+//!
+//! ```text
+//!   t_max = π R_min / (0.163 ν + 0.8766) · √(ρ / G),   G = E / (2 (1 + ν)),   Δt = α t_max
+//! ```
+
+pub mod bed;
+pub mod contact;
+pub mod grains;
+pub mod intruder;
+pub mod neighbors;
+pub mod penetration;
+pub mod vec3;
+pub mod world;
+
+use crate::spec::{Damping, RunSpec};
+use contact::{beta_exact, beta_liggghts, restitution_of_beta, ContactLaw};
+use world::Laws;
+
+/// Version of the solver's physics and protocol. Results and cached beds carry it; bump it
+/// whenever a change can alter a curve.
+pub const SOLVER_VERSION: &str = "demsweep-dem-1";
+
+/// Gravitational acceleration magnitude, m/s² (acting in −z).
+pub const GRAVITY: f64 = 9.81;
+
+/// Rayleigh-type critical time step t_max of the paper's Eq. 4, s.
+pub fn critical_time_step(spec: &RunSpec) -> f64 {
+    let m = &spec.material;
+    let shear_modulus = m.youngs_modulus / (2.0 * (1.0 + m.poisson_ratio));
+    let r_min = 0.5 * spec.bed.d_min;
+    std::f64::consts::PI * r_min / (0.163 * m.poisson_ratio + 0.8766)
+        * (m.density / shear_modulus).sqrt()
+}
+
+/// Δt = α t_max (paper Eq. 5), s.
+pub fn time_step(spec: &RunSpec) -> f64 {
+    spec.solver.time_step_factor * critical_time_step(spec)
+}
+
+/// β of the spec's damping form (≤ 0).
+pub fn damping_beta(spec: &RunSpec) -> f64 {
+    match spec.solver.damping {
+        Damping::Liggghts => beta_liggghts(spec.material.restitution),
+        Damping::Exact => beta_exact(spec.material.restitution),
+    }
+}
+
+/// The restitution a binary collision really has with the spec's damping (for the
+/// "liggghts" form it differs from e by a few percent; DESIGN.md §2).
+pub fn effective_restitution(spec: &RunSpec) -> f64 {
+    restitution_of_beta(damping_beta(spec))
+}
+
+/// Contact laws of a spec: grain–grain, grain–wall and grain–intruder share the moduli and
+/// damping, each with its own friction coefficient.
+pub fn laws(spec: &RunSpec) -> Laws {
+    let m = &spec.material;
+    let base = ContactLaw::new(
+        m.youngs_modulus,
+        m.poisson_ratio,
+        damping_beta(spec),
+        m.friction_pp.get(),
+    );
+    Laws {
+        grain: base,
+        wall: base.with_friction(m.friction_pw.get()),
+        intruder: base.with_friction(spec.intruder.friction.get()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_time_step_is_7_6_microseconds() {
+        let spec = RunSpec::from_toml("").unwrap();
+        let dt = time_step(&spec);
+        assert!((dt - 7.5864e-6).abs() < 0.001e-6, "{dt}");
+    }
+}

@@ -1,0 +1,262 @@
+//! The penetration protocol (DESIGN.md §2, "The penetration protocol").
+//!
+//! 1. Start from the settled bed of the spec.
+//! 2. Free surface z_s: mean height of the tops of the highest grains in the column of
+//!    radius 2R̃ around the intruder axis (columns of side d_max); depth h = z_s − z_bottom.
+//! 3. The intruder starts with its bottom one d_max above z_s and moves down at constant v
+//!    (velocity control) until h = L: N = ⌈(L + d_max) / (v Δt)⌉ steps.
+//! 4. The grains' forces on the intruder are split per contact into bottom and lateral
+//!    ([`super::world::IntruderLoad`]).
+//! 5. Samples are averaged over windows of `solver.sample_travel` of travel, the depth of a
+//!    sample being the mean depth over its window.
+//! 6. Quasistatic check: I = (v/R̃) d_mean / √(P/ρ) with P = φ ρ g L, i.e.
+//!    I = (v/R̃) d_mean / √(φ g L); above 1e-3 the run is flagged.
+
+use super::bed::{surface_height, Bed, BedReport};
+use super::intruder::{Intruder, Section};
+use super::world::{IntruderLoad, World};
+use super::{effective_restitution, laws, time_step, GRAVITY, SOLVER_VERSION};
+use crate::curve::{Curve, CurveSample};
+use crate::spec::RunSpec;
+use serde::{Deserialize, Serialize};
+
+/// Above this inertial number a run is not quasistatic.
+pub const QUASISTATIC_LIMIT: f64 = 1e-3;
+
+/// Sums of one sampling window.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+struct Window {
+    steps: u64,
+    depth: f64,
+    load: [f64; 5],
+}
+
+impl Window {
+    fn add(&mut self, depth: f64, l: &IntruderLoad) {
+        self.steps += 1;
+        self.depth += depth;
+        let v = [
+            l.f_bottom,
+            l.f_lat_normal,
+            l.f_lat_tangential,
+            l.f_lateral_z,
+            l.f_total_z,
+        ];
+        for (a, b) in self.load.iter_mut().zip(v) {
+            *a += b;
+        }
+    }
+
+    fn sample(&self) -> CurveSample {
+        let k = 1.0 / self.steps as f64;
+        CurveSample {
+            depth_m: self.depth * k,
+            f_bottom_n: self.load[0] * k,
+            f_lat_normal_n: self.load[1] * k,
+            f_lat_tangential_n: self.load[2] * k,
+            f_lateral_z_n: self.load[3] * k,
+            f_total_z_n: self.load[4] * k,
+        }
+    }
+}
+
+/// Progress of a run, for progress bars and heartbeats.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// Depth of the bottom face below the surface, m.
+    pub depth_m: f64,
+    /// Final depth L, m.
+    pub target_depth_m: f64,
+    pub steps_done: u64,
+    pub steps_total: u64,
+}
+
+/// Metrics of a finished run that the solver knows (the caller adds wall time).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunMetrics {
+    pub grains: usize,
+    /// Penetration steps.
+    pub steps: u64,
+    pub dt_s: f64,
+    /// Interior solid fraction of the bed.
+    pub solid_fraction: f64,
+    /// Free surface z_s over the intruder's column, m.
+    pub surface_z_m: f64,
+    pub inertial_number: f64,
+    /// Whether I exceeds [`QUASISTATIC_LIMIT`].
+    pub inertial_warning: bool,
+    pub solver_version: String,
+    pub spec_hash: String,
+    pub neighbor_rebuilds: u64,
+    /// Restitution a binary collision really has with this damping.
+    pub effective_restitution: f64,
+    pub bed: BedReport,
+}
+
+/// A penetration in progress: the whole state, serialisable as a checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Penetration {
+    world: World,
+    spec_hash: String,
+    surface_z: f64,
+    target_depth: f64,
+    steps_total: u64,
+    steps_done: u64,
+    window_steps: u64,
+    window: Window,
+    curve: Curve,
+    rebuilds_at_start: u64,
+    metrics: RunMetrics,
+}
+
+/// A checkpoint that cannot be resumed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("not a demsweep checkpoint of solver {SOLVER_VERSION}")]
+    Format,
+    #[error("the checkpoint is of spec {found}, not of this spec ({expected})")]
+    OtherSpec { expected: String, found: String },
+}
+
+const CHECKPOINT_MAGIC: &[u8; 8] = b"DSCKPT\x01\x00";
+
+impl Penetration {
+    /// Sets the intruder over the settled bed of `spec`.
+    pub fn new(spec: &RunSpec, bed: Bed) -> Self {
+        let mut world = bed.world;
+        let dt = time_step(spec);
+        let r = spec.intruder.radius;
+        let d_max = spec.bed.d_max;
+        let surface_z = surface_height(&world.grains, (0.0, 0.0), Some(2.0 * r), d_max);
+        let intruder = Intruder {
+            section: Section::from_shape(&spec.intruder.shape, r),
+            height: spec.intruder.height,
+            start_bottom_z: surface_z + d_max,
+            speed: spec.intruder.velocity,
+            steps_moved: 0,
+            bottom_z: surface_z + d_max,
+        };
+        world.set_laws(laws(spec));
+        world.set_intruder(Some(intruder));
+        let travel_per_step = spec.intruder.velocity * dt;
+        let steps_total = ((spec.intruder.height + d_max) / travel_per_step).ceil() as u64;
+        let window_steps = ((spec.solver.sample_travel / travel_per_step).round() as u64).max(1);
+        let phi = bed.report.solid_fraction;
+        let inertial_number = (spec.intruder.velocity / r) * spec.bed.d_mean()
+            / (phi.max(1e-6) * GRAVITY * spec.intruder.height).sqrt();
+        let metrics = RunMetrics {
+            grains: world.grains.len(),
+            steps: steps_total,
+            dt_s: dt,
+            solid_fraction: phi,
+            surface_z_m: surface_z,
+            inertial_number,
+            inertial_warning: inertial_number > QUASISTATIC_LIMIT,
+            solver_version: SOLVER_VERSION.to_string(),
+            spec_hash: spec.hash(),
+            neighbor_rebuilds: 0,
+            effective_restitution: effective_restitution(spec),
+            bed: bed.report,
+        };
+        Penetration {
+            rebuilds_at_start: world.rebuilds,
+            world,
+            spec_hash: spec.hash(),
+            surface_z,
+            target_depth: spec.intruder.height,
+            steps_total,
+            steps_done: 0,
+            window_steps,
+            window: Window::default(),
+            curve: Curve::default(),
+            metrics,
+        }
+    }
+
+    /// Runs up to `max_steps` more steps (fewer at the end). Infallible.
+    pub fn advance(&mut self, max_steps: u64) {
+        let end = (self.steps_done + max_steps).min(self.steps_total);
+        while self.steps_done < end {
+            self.world.step();
+            self.steps_done += 1;
+            let depth = self.depth();
+            self.window.add(depth, &self.world.load);
+            if self.window.steps == self.window_steps || self.steps_done == self.steps_total {
+                self.curve.samples.push(self.window.sample());
+                self.window = Window::default();
+            }
+        }
+    }
+
+    fn depth(&self) -> f64 {
+        self.world
+            .intruder
+            .as_ref()
+            .map_or(0.0, |i| self.surface_z - i.bottom_z)
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.steps_done >= self.steps_total
+    }
+
+    pub fn progress(&self) -> Progress {
+        Progress {
+            depth_m: self.depth(),
+            target_depth_m: self.target_depth,
+            steps_done: self.steps_done,
+            steps_total: self.steps_total,
+        }
+    }
+
+    /// The curve sampled so far.
+    pub fn curve(&self) -> &Curve {
+        &self.curve
+    }
+
+    pub fn grains(&self) -> usize {
+        self.world.grains.len()
+    }
+
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// The metrics known now (complete once [`Penetration::is_done`]).
+    pub fn metrics(&self) -> RunMetrics {
+        let mut m = self.metrics.clone();
+        m.neighbor_rebuilds = self.world.rebuilds - self.rebuilds_at_start;
+        m
+    }
+
+    /// The curve and metrics of the finished run.
+    pub fn finish(self) -> (Curve, RunMetrics) {
+        let m = self.metrics();
+        (self.curve, m)
+    }
+
+    /// The whole state (grains, contact history, lists, sampler, curve so far) as bytes.
+    pub fn checkpoint(&self) -> Vec<u8> {
+        let mut out = CHECKPOINT_MAGIC.to_vec();
+        out.extend(bincode::serialize(self).unwrap_or_default());
+        out
+    }
+
+    /// Resumes from [`Penetration::checkpoint`] bytes of the same spec.
+    pub fn resume(spec: &RunSpec, bytes: &[u8]) -> Result<Self, CheckpointError> {
+        let body = bytes
+            .strip_prefix(CHECKPOINT_MAGIC.as_slice())
+            .ok_or(CheckpointError::Format)?;
+        let mut p: Penetration = bincode::deserialize(body).map_err(|_| CheckpointError::Format)?;
+        if p.metrics.solver_version != SOLVER_VERSION {
+            return Err(CheckpointError::Format);
+        }
+        if p.spec_hash != spec.hash() {
+            return Err(CheckpointError::OtherSpec {
+                expected: spec.hash(),
+                found: p.spec_hash,
+            });
+        }
+        p.world.restore_scratch();
+        Ok(p)
+    }
+}

@@ -1,0 +1,478 @@
+//! The time step: velocity Verlet for spheres (LIGGGHTS' `nve/sphere`), in parallel and
+//! bitwise deterministic.
+//!
+//! ```text
+//!   v ← v + (Δt/2) F/m,   ω ← ω + (Δt/2) T/I,   x ← x + Δt v      (kick, drift)
+//!   rebuild the neighbour lists if a grain (or the intruder) moved more than skin/2
+//!   F, T ← contacts(x, v, ω) + m g                                    (force pass)
+//!   v ← v + (Δt/2) F/m,   ω ← ω + (Δt/2) T/I                         (kick)
+//! ```
+//!
+//! Determinism: each contact's force is computed once into its own slot (a pair pass over
+//! the half list, a body pass over grain–wall and grain–intruder contacts); each grain then
+//! gathers its slots in a fixed order (partners ascending, then bodies). No sum depends on
+//! the thread count or on scheduling, so the trajectory is the same to the bit on 1 or 16
+//! threads.
+
+use super::contact::{
+    contact_physics, hertz_mindlin, relative_velocity_body, relative_velocity_pair, sphere_plane,
+    sphere_sphere, ContactLaw,
+};
+use super::grains::Grains;
+use super::intruder::{Face, Intruder};
+use super::neighbors::{rebuild, BodyList, BodyOut, PairList, PairOut, Wall, INTRUDER};
+use super::vec3::Vec3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::ops::Range;
+
+/// Grains per parallel task in the per-grain passes.
+const GRAIN_CHUNK: usize = 1024;
+/// Rows of the half list per parallel task in the pair pass.
+const PAIR_ROWS: usize = 512;
+
+/// The three kinds of contact and their laws.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Laws {
+    pub grain: ContactLaw,
+    pub wall: ContactLaw,
+    pub intruder: ContactLaw,
+}
+
+/// The forces the grains exert on the intruder in one step (DESIGN.md protocol, step 4), N.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct IntruderLoad {
+    /// Vertical force on the bottom face, positive up (resisting the motion).
+    pub f_bottom: f64,
+    /// Σ |F · n_face| over lateral contacts.
+    pub f_lat_normal: f64,
+    /// Σ |F − (F · n_face) n_face| over lateral contacts.
+    pub f_lat_tangential: f64,
+    /// Vertical resultant on the side faces.
+    pub f_lateral_z: f64,
+    /// Vertical resultant on the whole intruder.
+    pub f_total_z: f64,
+    /// Number of closed contacts.
+    pub contacts: u32,
+}
+
+/// A DEM system: grains, fixed walls, an optional intruder, and the contact lists.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct World {
+    pub grains: Grains,
+    pub walls: Vec<Wall>,
+    pub intruder: Option<Intruder>,
+    /// Gravitational acceleration, m/s².
+    pub gravity: Vec3,
+    /// Time step, s.
+    pub dt: f64,
+    pub laws: Laws,
+    /// Verlet skin, m.
+    pub skin: f64,
+    /// Steps taken.
+    pub steps: u64,
+    /// Neighbour-list rebuilds so far.
+    pub rebuilds: u64,
+    pairs: PairList,
+    bodies: BodyList,
+    /// Positions at the last rebuild, m.
+    ref_pos: Vec<Vec3>,
+    /// Intruder bottom height at the last rebuild, m.
+    ref_intruder_z: f64,
+    /// The intruder load of the last force pass.
+    pub load: IntruderLoad,
+}
+
+impl World {
+    /// A world at its first force evaluation.
+    pub fn new(
+        grains: Grains,
+        walls: Vec<Wall>,
+        gravity: Vec3,
+        dt: f64,
+        laws: Laws,
+        skin: f64,
+    ) -> Self {
+        let mut w = World {
+            grains,
+            walls,
+            intruder: None,
+            gravity,
+            dt,
+            laws,
+            skin,
+            steps: 0,
+            rebuilds: 0,
+            pairs: PairList::default(),
+            bodies: BodyList::default(),
+            ref_pos: Vec::new(),
+            ref_intruder_z: 0.0,
+            load: IntruderLoad::default(),
+        };
+        w.rebuild_lists();
+        w.force_pass(None);
+        w
+    }
+
+    /// Puts an intruder in (or takes it out). The lists are rebuilt; forces are next
+    /// evaluated by the next step (a force pass also advances the contact history, so it is
+    /// never run twice on one state).
+    pub fn set_intruder(&mut self, intruder: Option<Intruder>) {
+        self.intruder = intruder;
+        self.rebuild_lists();
+    }
+
+    /// Replaces the contact laws (e.g. switching friction on after a frictionless
+    /// preparation); they act from the next step on.
+    pub fn set_laws(&mut self, laws: Laws) {
+        self.laws = laws;
+    }
+
+    /// Re-creates the scratch buffers after deserialisation.
+    pub fn restore_scratch(&mut self) {
+        self.pairs.out = vec![PairOut::default(); self.pairs.partner.len()];
+        self.bodies.out = vec![BodyOut::default(); self.bodies.body.len()];
+    }
+
+    /// Number of listed grain pairs (open or closed).
+    pub fn listed_pairs(&self) -> usize {
+        self.pairs.len()
+    }
+
+    /// Number of closed grain–grain contacts in the last force pass.
+    pub fn closed_pair_contacts(&self) -> usize {
+        self.pairs
+            .out
+            .iter()
+            .zip(&self.pairs.history)
+            .filter(|(o, h)| o.force != Vec3::ZERO || **h != Vec3::ZERO)
+            .count()
+    }
+
+    /// Total force of closed contacts on wall `w` from the grains (the wall's reaction), N.
+    pub fn wall_force(&self, w: usize) -> Vec3 {
+        let mut f = Vec3::ZERO;
+        for (k, &b) in self.bodies.body.iter().enumerate() {
+            if b as usize == w {
+                f -= self.bodies.out[k].force;
+            }
+        }
+        f
+    }
+
+    /// Approximate bytes held by the state and lists (for memory reports).
+    pub fn heap_bytes(&self) -> usize {
+        let n = self.grains.len();
+        let grain = n * (5 * 24 + 4 * 8 + 4 + 24);
+        let pair = self.pairs.len() * (4 + 24 + 48 + 4) + 2 * 4 * (n + 1);
+        let body = self.bodies.body.len() * (1 + 4 + 24 + std::mem::size_of::<BodyOut>())
+            + 4 * (n + 1);
+        grain + pair + body
+    }
+
+    fn rebuild_lists(&mut self) {
+        rebuild(
+            &mut self.grains,
+            &mut self.pairs,
+            &mut self.bodies,
+            &self.walls,
+            self.intruder.as_ref(),
+            self.skin,
+        );
+        self.ref_pos.clone_from(&self.grains.pos);
+        self.ref_intruder_z = self.intruder.as_ref().map_or(0.0, |i| i.bottom_z);
+        self.rebuilds += 1;
+    }
+
+    /// One time step. Infallible.
+    pub fn step(&mut self) {
+        let dt = self.dt;
+        let half = 0.5 * dt;
+        let g = &mut self.grains;
+        let ref_pos = &self.ref_pos;
+        let (force, torque, inv_mass, inv_inertia) =
+            (&g.force, &g.torque, &g.inv_mass, &g.inv_inertia);
+        let max_disp2 = g
+            .pos
+            .par_chunks_mut(GRAIN_CHUNK)
+            .zip(g.vel.par_chunks_mut(GRAIN_CHUNK))
+            .zip(g.omega.par_chunks_mut(GRAIN_CHUNK))
+            .enumerate()
+            .map(|(c, ((pos, vel), omega))| {
+                let base = c * GRAIN_CHUNK;
+                let mut m = 0.0f64;
+                for k in 0..pos.len() {
+                    let i = base + k;
+                    vel[k] += force[i] * (half * inv_mass[i]);
+                    omega[k] += torque[i] * (half * inv_inertia[i]);
+                    pos[k] += vel[k] * dt;
+                    m = m.max((pos[k] - ref_pos[i]).norm2());
+                }
+                m
+            })
+            .reduce(|| 0.0, f64::max);
+
+        let mut intruder_moved = 0.0;
+        if let Some(intr) = self.intruder.as_mut() {
+            intr.advance(dt);
+            intruder_moved = (intr.bottom_z - self.ref_intruder_z).abs();
+        }
+        let limit = 0.5 * self.skin;
+        if max_disp2 > limit * limit || intruder_moved > limit {
+            self.rebuild_lists();
+        }
+        self.force_pass(Some(half));
+        self.steps += 1;
+    }
+
+    /// Advances `n` steps.
+    pub fn run(&mut self, n: u64) {
+        for _ in 0..n {
+            self.step();
+        }
+    }
+
+    /// Computes every contact force, gathers them per grain (plus gravity) and, with
+    /// `Some(half_dt)`, applies the closing half kick.
+    fn force_pass(&mut self, kick: Option<f64>) {
+        let g = &self.grains;
+        let ctx = PairCtx {
+            offsets: &self.pairs.offsets,
+            partner: &self.pairs.partner,
+            pos: &g.pos,
+            vel: &g.vel,
+            omega: &g.omega,
+            radius: &g.radius,
+            mass: &g.mass,
+            law: &self.laws.grain,
+            dt: self.dt,
+        };
+        let n = g.len();
+        pair_rows(
+            &ctx,
+            0..n,
+            &mut self.pairs.history,
+            &mut self.pairs.out,
+        );
+
+        let walls = &self.walls;
+        let intruder = self.intruder.as_ref();
+        let laws = &self.laws;
+        let dt = self.dt;
+        let b = &mut self.bodies;
+        b.out
+            .par_chunks_mut(GRAIN_CHUNK)
+            .zip(b.history.par_chunks_mut(GRAIN_CHUNK))
+            .enumerate()
+            .for_each(|(c, (out, hist))| {
+                let base = c * GRAIN_CHUNK;
+                for k in 0..out.len() {
+                    let grain = b.grain[base + k] as usize;
+                    let body = b.body[base + k];
+                    out[k] = body_contact(g, grain, body, walls, intruder, laws, dt, &mut hist[k]);
+                }
+            });
+
+        // Gather per grain, partners ascending, then bodies; then the closing kick.
+        let pairs = &self.pairs;
+        let bodies = &self.bodies;
+        let gravity = self.gravity;
+        let g = &mut self.grains;
+        let (mass, radius, inv_mass, inv_inertia) = (&g.mass, &g.radius, &g.inv_mass, &g.inv_inertia);
+        g.force
+            .par_chunks_mut(GRAIN_CHUNK)
+            .zip(g.torque.par_chunks_mut(GRAIN_CHUNK))
+            .zip(g.vel.par_chunks_mut(GRAIN_CHUNK))
+            .zip(g.omega.par_chunks_mut(GRAIN_CHUNK))
+            .enumerate()
+            .for_each(|(c, (((force, torque), vel), omega))| {
+                let base = c * GRAIN_CHUNK;
+                for k in 0..force.len() {
+                    let i = base + k;
+                    let mut f = gravity * mass[i];
+                    let mut cross = Vec3::ZERO;
+                    for q in pairs.rev_offsets[i]..pairs.rev_offsets[i + 1] {
+                        let o = &pairs.out[pairs.rev_pair[q as usize] as usize];
+                        f -= o.force;
+                        cross += o.cross;
+                    }
+                    for p in pairs.offsets[i]..pairs.offsets[i + 1] {
+                        let o = &pairs.out[p as usize];
+                        f += o.force;
+                        cross += o.cross;
+                    }
+                    for q in bodies.offsets[i]..bodies.offsets[i + 1] {
+                        let o = &bodies.out[q as usize];
+                        f += o.force;
+                        cross += o.cross;
+                    }
+                    let t = cross * (-radius[i]);
+                    force[k] = f;
+                    torque[k] = t;
+                    if let Some(h) = kick {
+                        vel[k] += f * (h * inv_mass[i]);
+                        omega[k] += t * (h * inv_inertia[i]);
+                    }
+                }
+            });
+
+        self.load = intruder_load(&self.bodies);
+    }
+}
+
+/// Everything the pair pass reads.
+struct PairCtx<'a> {
+    offsets: &'a [u32],
+    partner: &'a [u32],
+    pos: &'a [Vec3],
+    vel: &'a [Vec3],
+    omega: &'a [Vec3],
+    radius: &'a [f64],
+    mass: &'a [f64],
+    law: &'a ContactLaw,
+    dt: f64,
+}
+
+/// The pair pass over `rows` of the half list; `history` and `out` are those rows' slots.
+/// Splits the rows in halves on the rayon pool down to [`PAIR_ROWS`].
+fn pair_rows(ctx: &PairCtx, rows: Range<usize>, history: &mut [Vec3], out: &mut [PairOut]) {
+    if rows.len() > PAIR_ROWS {
+        let mid = rows.start + rows.len() / 2;
+        let split = (ctx.offsets[mid] - ctx.offsets[rows.start]) as usize;
+        let (h1, h2) = history.split_at_mut(split);
+        let (o1, o2) = out.split_at_mut(split);
+        rayon::join(
+            || pair_rows(ctx, rows.start..mid, h1, o1),
+            || pair_rows(ctx, mid..rows.end, h2, o2),
+        );
+        return;
+    }
+    if rows.is_empty() {
+        return;
+    }
+    let base = ctx.offsets[rows.start] as usize;
+    for i in rows {
+        let (xi, ri, mi) = (ctx.pos[i], ctx.radius[i], ctx.mass[i]);
+        let (vi, wi) = (ctx.vel[i], ctx.omega[i]);
+        for p in ctx.offsets[i] as usize..ctx.offsets[i + 1] as usize {
+            let j = ctx.partner[p] as usize;
+            let slot = p - base;
+            let rj = ctx.radius[j];
+            match sphere_sphere(xi, ctx.pos[j], ri, rj) {
+                None => {
+                    history[slot] = Vec3::ZERO;
+                    out[slot] = PairOut::default();
+                }
+                Some(touch) => {
+                    let mj = ctx.mass[j];
+                    let r_eff = ri * rj / (ri + rj);
+                    let m_eff = mi * mj / (mi + mj);
+                    let phys = contact_physics(ctx.law, r_eff, m_eff, touch.overlap);
+                    let v_rel = relative_velocity_pair(
+                        vi,
+                        ctx.vel[j],
+                        wi,
+                        ctx.omega[j],
+                        ri,
+                        rj,
+                        touch.normal,
+                    );
+                    let f = hertz_mindlin(
+                        ctx.law,
+                        &phys,
+                        touch.normal,
+                        v_rel,
+                        &mut history[slot],
+                        ctx.dt,
+                    );
+                    out[slot] = PairOut {
+                        force: f.force,
+                        cross: touch.normal.cross(f.tangential),
+                    };
+                }
+            }
+        }
+    }
+}
+
+/// One grain–body contact: geometry by body kind, then the shared physics and law.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn body_contact(
+    g: &Grains,
+    grain: usize,
+    body: u8,
+    walls: &[Wall],
+    intruder: Option<&Intruder>,
+    laws: &Laws,
+    dt: f64,
+    xi: &mut Vec3,
+) -> BodyOut {
+    let (c, r) = (g.pos[grain], g.radius[grain]);
+    let (touch, law, v_body, face, face_normal) = if body == INTRUDER {
+        let Some(intr) = intruder else {
+            *xi = Vec3::ZERO;
+            return BodyOut::default();
+        };
+        match intr.touch(c, r) {
+            Some(t) => (
+                t.touch,
+                &laws.intruder,
+                intr.velocity(),
+                Some(t.face),
+                t.face_normal,
+            ),
+            None => {
+                *xi = Vec3::ZERO;
+                return BodyOut::default();
+            }
+        }
+    } else {
+        let wall = walls[body as usize];
+        match sphere_plane(c, r, wall.point, wall.normal) {
+            Some(t) => (t, &laws.wall, Vec3::ZERO, None, Vec3::ZERO),
+            None => {
+                *xi = Vec3::ZERO;
+                return BodyOut::default();
+            }
+        }
+    };
+    let phys = contact_physics(law, r, g.mass[grain], touch.overlap);
+    let v_rel = relative_velocity_body(g.vel[grain], g.omega[grain], r, touch.normal, v_body);
+    let f = hertz_mindlin(law, &phys, touch.normal, v_rel, xi, dt);
+    BodyOut {
+        force: f.force,
+        cross: touch.normal.cross(f.tangential),
+        face_normal,
+        touching: true,
+        face,
+    }
+}
+
+/// The intruder's load from the body contacts, summed in list order.
+fn intruder_load(bodies: &BodyList) -> IntruderLoad {
+    let mut load = IntruderLoad::default();
+    for (k, &b) in bodies.body.iter().enumerate() {
+        if b != INTRUDER {
+            continue;
+        }
+        let o = &bodies.out[k];
+        if !o.touching {
+            continue;
+        }
+        let f = -o.force; // on the intruder
+        load.contacts += 1;
+        load.f_total_z += f.z;
+        match o.face {
+            Some(Face::Bottom) => load.f_bottom += f.z,
+            Some(Face::Lateral) => {
+                let fn_ = f.dot(o.face_normal);
+                load.f_lat_normal += fn_.abs();
+                load.f_lat_tangential += (f - o.face_normal * fn_).norm();
+                load.f_lateral_z += f.z;
+            }
+            _ => {}
+        }
+    }
+    load
+}

@@ -1,0 +1,11 @@
+//! demsweep: parameter sweeps of quasistatic granular penetration (Liang, Liu & Ji 2021)
+//! with an embedded DEM solver.
+//!
+//! Data flows one way: [`spec`] (what to simulate) → [`dem`] (the solver) → [`curve`]
+//! (force–depth samples) → analysis → tables. [`dem`] and [`curve`] are pure; [`runner`]
+//! does the file I/O around a run (bed cache, checkpoints, outputs).
+
+pub mod curve;
+pub mod dem;
+pub mod runner;
+pub mod spec;

@@ -1,0 +1,303 @@
+//! The `demsweep` command line.
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use demsweep::dem::bed::{grain_count, Phase};
+use demsweep::dem::SOLVER_VERSION;
+use demsweep::runner::{
+    default_bed_cache, run_penetration, write_atomic, BedCache, BedSource, Control, RunOptions,
+    RunRecord,
+};
+use demsweep::spec::RunSpec;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(name = "demsweep", version, about = "Quasistatic granular penetration sweeps with an embedded DEM solver")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Args, Clone)]
+struct CacheArgs {
+    /// Folder of settled beds (default: $DEMSWEEP_BED_CACHE, else ~/.cache/demsweep/beds).
+    #[arg(long, env = "DEMSWEEP_BED_CACHE")]
+    bed_cache: Option<PathBuf>,
+}
+
+impl CacheArgs {
+    fn cache(&self) -> BedCache {
+        BedCache::new(self.bed_cache.clone().unwrap_or_else(default_bed_cache))
+    }
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate one penetration: writes curve.csv and run.json to --out.
+    Run {
+        /// The run spec (TOML, DESIGN.md "The run spec").
+        #[arg(long)]
+        spec: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Solver threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Write a checkpoint (OUT/checkpoint.bin) every this many seconds of wall time.
+        #[arg(long)]
+        checkpoint_every: Option<f64>,
+        /// Resume from this checkpoint file.
+        #[arg(long)]
+        resume: Option<PathBuf>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+        #[command(flatten)]
+        cache: CacheArgs,
+    },
+    /// Time plain DEM steps on the standard bench bed (80 × 80 mm, ~11,300 grains).
+    Bench {
+        /// Solver threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Steps to time.
+        #[arg(long, default_value_t = 5000)]
+        steps: u64,
+        /// Grains: a larger box of the same kind (same fill height) for about this many.
+        #[arg(long)]
+        grains: Option<usize>,
+        #[command(flatten)]
+        cache: CacheArgs,
+    },
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run {
+            spec,
+            out,
+            threads,
+            checkpoint_every,
+            resume,
+            quiet,
+            cache,
+        } => with_threads(threads, |n| {
+            cmd_run(&spec, &out, n, checkpoint_every, resume.as_deref(), quiet, &cache.cache())
+        }),
+        Command::Bench {
+            threads,
+            steps,
+            grains,
+            cache,
+        } => with_threads(threads, |n| cmd_bench(n, steps, grains, &cache.cache())),
+    }
+}
+
+/// Runs `f` on a rayon pool of `threads` (default: all cores).
+fn with_threads<T>(threads: Option<usize>, f: impl FnOnce(usize) -> Result<T> + Send) -> Result<T>
+where
+    T: Send,
+{
+    let n = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if n == 0 {
+        bail!("--threads must be at least 1");
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .context("building the thread pool")?;
+    pool.install(|| f(n))
+}
+
+fn read_spec(path: &Path) -> Result<RunSpec> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    RunSpec::from_toml(&text).with_context(|| format!("invalid spec {}", path.display()))
+}
+
+fn bar(len: u64, template: &str, quiet: bool) -> ProgressBar {
+    let pb = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(len)
+    };
+    if let Ok(style) = ProgressStyle::with_template(template) {
+        pb.set_style(style.progress_chars("=> "));
+    }
+    pb
+}
+
+/// Loads or builds the spec's bed with a progress display.
+fn settled_bed(
+    spec: &RunSpec,
+    cache: &BedCache,
+    quiet: bool,
+) -> Result<(demsweep::dem::bed::Bed, BedSource, f64)> {
+    let t0 = Instant::now();
+    let pb = bar(
+        0,
+        "{spinner} settling the bed: {msg} [{elapsed_precise}]",
+        quiet,
+    );
+    let n = grain_count(spec);
+    let (bed, source) = cache.get_or_build(spec, |b| {
+        let phase = match b.phase() {
+            Phase::Frictionless => "frictionless",
+            Phase::Frictional => "with friction",
+            Phase::Done => "done",
+        };
+        pb.set_message(format!(
+            "{n} grains, {phase}, step {}, KE/PE {:.1e}",
+            b.steps(),
+            b.ke_over_pe()
+        ));
+        pb.tick();
+    })?;
+    pb.finish_and_clear();
+    let wall = t0.elapsed().as_secs_f64();
+    match source {
+        BedSource::Cache => tracing::info!(path = %cache.path(spec).display(), "bed from the cache"),
+        BedSource::Built => tracing::info!(
+            grains = bed.report.grains,
+            steps = bed.report.settle_steps,
+            solid_fraction = bed.report.solid_fraction,
+            surface_z_m = bed.report.surface_z_m,
+            at_rest = bed.report.at_rest,
+            wall_s = wall,
+            "bed settled and cached"
+        ),
+    }
+    Ok((bed, source, if source == BedSource::Built { wall } else { 0.0 }))
+}
+
+fn cmd_run(
+    spec_path: &Path,
+    out: &Path,
+    threads: usize,
+    checkpoint_every: Option<f64>,
+    resume: Option<&Path>,
+    quiet: bool,
+    cache: &BedCache,
+) -> Result<()> {
+    let spec = read_spec(spec_path)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let resume_bytes = match resume {
+        Some(p) => Some((p, std::fs::read(p).with_context(|| format!("reading {}", p.display()))?)),
+        None => None,
+    };
+    let (bed, bed_source, bed_wall_s) = settled_bed(&spec, cache, quiet)?;
+    let pb = bar(
+        0,
+        "{bar:40} depth {msg} [{elapsed_precise}, ETA {eta_precise}]",
+        quiet,
+    );
+    let checkpoint_path = out.join("checkpoint.bin");
+    let outcome = run_penetration(
+        &spec,
+        bed,
+        RunOptions {
+            checkpoint_every,
+            checkpoint_path: Some(checkpoint_path.clone()),
+            resume: resume_bytes,
+            chunk_steps: 500,
+        },
+        |p, _| {
+            pb.set_length(p.steps_total);
+            pb.set_position(p.steps_done);
+            pb.set_message(format!(
+                "{:.2} / {:.2} mm",
+                p.depth_m * 1e3,
+                p.target_depth_m * 1e3
+            ));
+            Control::Continue
+        },
+    )?;
+    pb.finish_and_clear();
+    let record = RunRecord {
+        metrics: outcome.metrics,
+        wall_s: outcome.wall_s,
+        particle_steps_per_s: outcome.particle_steps_per_s,
+        threads,
+        bed_source,
+        bed_wall_s,
+        resumed: outcome.resumed,
+    };
+    write_atomic(&out.join("curve.csv"), outcome.curve.to_csv().as_bytes())?;
+    write_atomic(
+        &out.join("run.json"),
+        serde_json::to_string_pretty(&record)?.as_bytes(),
+    )?;
+    let _ = std::fs::remove_file(&checkpoint_path);
+    let m = &record.metrics;
+    if m.inertial_warning {
+        tracing::warn!(
+            inertial_number = m.inertial_number,
+            "inertial number above 1e-3: the penetration is not quasistatic"
+        );
+    }
+    let last = outcome.curve.samples.last().copied().unwrap_or_default();
+    println!(
+        "done: {} grains (phi {:.3}), {} steps in {:.1} s ({:.2e} particle-steps/s, {} threads), {} samples, F_bottom {:.3} N at h = {:.1} mm, I = {:.1e} -> {}",
+        m.grains,
+        m.solid_fraction,
+        m.steps,
+        record.wall_s,
+        record.particle_steps_per_s,
+        threads,
+        outcome.curve.len(),
+        last.f_bottom_n,
+        last.depth_m * 1e3,
+        m.inertial_number,
+        out.display()
+    );
+    Ok(())
+}
+
+/// The standard bench bed (the bed of `shared/peers/liggghts`): 80 × 80 mm box, fill 56 mm,
+/// Table 1 material; a wider box of the same kind for `grains`.
+fn bench_spec(grains: Option<usize>) -> Result<RunSpec> {
+    let base = RunSpec::from_toml(
+        "[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.056\n[intruder]\nradius = 0.01\nheight = 0.025\nvelocity = 0.02\n",
+    )?;
+    let Some(target) = grains else {
+        return Ok(base);
+    };
+    let scale = (target as f64 / grain_count(&base) as f64).sqrt();
+    Ok(base.with_raw(|r| {
+        r.bed.width = 0.08 * scale;
+        r.bed.length = 0.08 * scale;
+    })?)
+}
+
+fn cmd_bench(threads: usize, steps: u64, grains: Option<usize>, cache: &BedCache) -> Result<()> {
+    let spec = bench_spec(grains)?;
+    let (bed, _, _) = settled_bed(&spec, cache, false)?;
+    let mut world = bed.world;
+    let n = world.grains.len();
+    world.run(100.min(steps)); // warm-up
+    let t0 = Instant::now();
+    world.run(steps);
+    let wall = t0.elapsed().as_secs_f64();
+    let rate = n as f64 * steps as f64 / wall;
+    println!("solver={SOLVER_VERSION}");
+    println!("grains={n} steps={steps} threads={threads} dt_s={:e}", world.dt);
+    println!(
+        "wall_s={wall:.3} listed_pairs={} rebuilds={} state_bytes_per_grain={:.0}",
+        world.listed_pairs(),
+        world.rebuilds,
+        world.heap_bytes() as f64 / n as f64
+    );
+    println!("particle_steps_per_s={rate:.0}");
+    Ok(())
+}

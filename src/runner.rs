@@ -1,0 +1,203 @@
+//! Running one penetration with files around it: the settled-bed cache, checkpoints and the
+//! run's output folder (DESIGN.md "Outputs of a run"). The CLI and the worker both use it.
+
+use crate::curve::Curve;
+use crate::dem::bed::{bed_key, Bed, BedBuilder, Phase};
+use crate::dem::penetration::{CheckpointError, Penetration, Progress, RunMetrics};
+use crate::spec::RunSpec;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Errors of the file side of a run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("checkpoint {path}: {source}")]
+    Checkpoint {
+        path: PathBuf,
+        source: CheckpointError,
+    },
+    #[error("the run was stopped")]
+    Stopped,
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
+    move |source| RunError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Writes a file atomically (a temporary beside it, then a rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
+    if let Some(dir) = path.parent() {
+        if !dir.as_os_str().is_empty() {
+            std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+        }
+    }
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}
+
+/// The folder of settled beds: `--bed-cache`, else `$DEMSWEEP_BED_CACHE`, else
+/// `$XDG_CACHE_HOME/demsweep/beds`, else `~/.cache/demsweep/beds`.
+pub fn default_bed_cache() -> PathBuf {
+    if let Some(p) = std::env::var_os("DEMSWEEP_BED_CACHE") {
+        return PathBuf::from(p);
+    }
+    if let Some(p) = std::env::var_os("XDG_CACHE_HOME") {
+        return PathBuf::from(p).join("demsweep").join("beds");
+    }
+    if let Some(p) = std::env::var_os("HOME") {
+        return PathBuf::from(p).join(".cache").join("demsweep").join("beds");
+    }
+    PathBuf::from(".demsweep-cache").join("beds")
+}
+
+/// Settled beds on disk, keyed by [`bed_key`].
+#[derive(Clone, Debug)]
+pub struct BedCache {
+    pub dir: PathBuf,
+}
+
+/// Where a bed came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum BedSource {
+    Cache,
+    Built,
+}
+
+impl BedCache {
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        BedCache { dir: dir.into() }
+    }
+
+    pub fn path(&self, spec: &RunSpec) -> PathBuf {
+        self.dir.join(format!("{}.bed", bed_key(spec)))
+    }
+
+    /// The cached bed of `spec`, if there is a readable one.
+    pub fn load(&self, spec: &RunSpec) -> Option<Bed> {
+        let bytes = std::fs::read(self.path(spec)).ok()?;
+        let bed = Bed::from_bytes(&bytes)?;
+        (bed.key == bed_key(spec)).then_some(bed)
+    }
+
+    /// The cached bed, or a new one built (calling `on_check` after every check interval)
+    /// and stored.
+    pub fn get_or_build(
+        &self,
+        spec: &RunSpec,
+        mut on_check: impl FnMut(&BedBuilder),
+    ) -> Result<(Bed, BedSource), RunError> {
+        if let Some(bed) = self.load(spec) {
+            return Ok((bed, BedSource::Cache));
+        }
+        let mut builder = BedBuilder::new(spec);
+        while builder.advance() != Phase::Done {
+            on_check(&builder);
+        }
+        let bed = builder.finish();
+        write_atomic(&self.path(spec), &bed.to_bytes())?;
+        Ok((bed, BedSource::Built))
+    }
+}
+
+/// `run.json`: the solver's metrics plus what the caller measured.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    #[serde(flatten)]
+    pub metrics: RunMetrics,
+    /// Wall-clock time of the penetration (bed preparation excluded), s.
+    pub wall_s: f64,
+    /// grains × steps / wall_s of the penetration.
+    pub particle_steps_per_s: f64,
+    pub threads: usize,
+    pub bed_source: BedSource,
+    /// Wall-clock time spent preparing the bed in this invocation, s (0 from the cache).
+    pub bed_wall_s: f64,
+    /// Whether this run was resumed from a checkpoint.
+    pub resumed: bool,
+}
+
+/// What the driver tells the caller between chunks.
+pub enum Control {
+    Continue,
+    /// Stop now (e.g. a cancelled run or a signal): the caller keeps its checkpoint.
+    Stop,
+}
+
+/// Options of [`run_penetration`].
+pub struct RunOptions<'a> {
+    /// Write a checkpoint at most this often (s of wall time).
+    pub checkpoint_every: Option<f64>,
+    /// Where checkpoints go.
+    pub checkpoint_path: Option<PathBuf>,
+    /// Resume from these checkpoint bytes.
+    pub resume: Option<(&'a Path, Vec<u8>)>,
+    /// Steps between two calls of the observer.
+    pub chunk_steps: u64,
+}
+
+/// A finished penetration.
+pub struct RunOutcome {
+    pub curve: Curve,
+    pub metrics: RunMetrics,
+    /// Wall time of this invocation's steps, s.
+    pub wall_s: f64,
+    /// grains × steps / wall_s over this invocation's steps.
+    pub particle_steps_per_s: f64,
+    pub resumed: bool,
+}
+
+/// Runs a penetration on `bed` to the end, calling `observe` between chunks.
+pub fn run_penetration(
+    spec: &RunSpec,
+    bed: Bed,
+    opts: RunOptions,
+    mut observe: impl FnMut(&Progress, &Penetration) -> Control,
+) -> Result<RunOutcome, RunError> {
+    let resumed = opts.resume.is_some();
+    let mut pen = match opts.resume {
+        Some((path, bytes)) => {
+            Penetration::resume(spec, &bytes).map_err(|source| RunError::Checkpoint {
+                path: path.to_path_buf(),
+                source,
+            })?
+        }
+        None => Penetration::new(spec, bed),
+    };
+    let start = Instant::now();
+    let start_steps = pen.progress().steps_done;
+    let mut last_checkpoint = Instant::now();
+    while !pen.is_done() {
+        pen.advance(opts.chunk_steps.max(1));
+        if let (Some(every), Some(path)) = (opts.checkpoint_every, opts.checkpoint_path.as_ref())
+        {
+            if last_checkpoint.elapsed().as_secs_f64() >= every && !pen.is_done() {
+                write_atomic(path, &pen.checkpoint())?;
+                last_checkpoint = Instant::now();
+            }
+        }
+        if let Control::Stop = observe(&pen.progress(), &pen) {
+            return Err(RunError::Stopped);
+        }
+    }
+    let wall = start.elapsed().as_secs_f64();
+    let steps = pen.progress().steps_done - start_steps;
+    let rate = pen.grains() as f64 * steps as f64 / wall.max(1e-9);
+    let (curve, metrics) = pen.finish();
+    Ok(RunOutcome {
+        curve,
+        metrics,
+        wall_s: wall,
+        particle_steps_per_s: rate,
+        resumed,
+    })
+}
