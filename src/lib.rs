@@ -5,7 +5,9 @@
 //! (force–depth samples) → analysis → tables. [`dem`] and [`curve`] are pure; [`runner`]
 //! does the file I/O around a run (bed cache, checkpoints, outputs).
 
+pub mod analysis;
 pub mod curve;
 pub mod dem;
+pub mod report;
 pub mod runner;
 pub mod spec;

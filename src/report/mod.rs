@@ -1,0 +1,1 @@
+//! Plots and reports of curves, fits and tables.
