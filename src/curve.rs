@@ -103,7 +103,10 @@ impl Curve {
 
     /// Reads the CSV text; every value must be a finite number.
     pub fn from_csv(text: &str) -> Result<Curve, CurveError> {
-        let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+        let mut lines = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty());
         let (_, header) = lines.next().ok_or(CurveError::Empty)?;
         if header.trim() != CSV_HEADER {
             return Err(CurveError::Header(header.trim().to_string()));
@@ -165,7 +168,10 @@ mod tests {
     #[test]
     fn bad_csv_names_the_problem() {
         assert_eq!(Curve::from_csv(""), Err(CurveError::Empty));
-        assert!(matches!(Curve::from_csv("a,b\n"), Err(CurveError::Header(_))));
+        assert!(matches!(
+            Curve::from_csv("a,b\n"),
+            Err(CurveError::Header(_))
+        ));
         let nan = format!("{CSV_HEADER}\n0.1,NaN,0,0,0,0\n");
         assert!(matches!(
             Curve::from_csv(&nan),
@@ -175,6 +181,9 @@ mod tests {
             })
         ));
         let short = format!("{CSV_HEADER}\n0.1,2\n");
-        assert!(matches!(Curve::from_csv(&short), Err(CurveError::Columns { .. })));
+        assert!(matches!(
+            Curve::from_csv(&short),
+            Err(CurveError::Columns { .. })
+        ));
     }
 }

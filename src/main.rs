@@ -14,7 +14,11 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(Parser)]
-#[command(name = "demsweep", version, about = "Quasistatic granular penetration sweeps with an embedded DEM solver")]
+#[command(
+    name = "demsweep",
+    version,
+    about = "Quasistatic granular penetration sweeps with an embedded DEM solver"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -93,7 +97,15 @@ fn main() -> Result<()> {
             quiet,
             cache,
         } => with_threads(threads, |n| {
-            cmd_run(&spec, &out, n, checkpoint_every, resume.as_deref(), quiet, &cache.cache())
+            cmd_run(
+                &spec,
+                &out,
+                n,
+                checkpoint_every,
+                resume.as_deref(),
+                quiet,
+                &cache.cache(),
+            )
         }),
         Command::Bench {
             threads,
@@ -167,7 +179,9 @@ fn settled_bed(
     pb.finish_and_clear();
     let wall = t0.elapsed().as_secs_f64();
     match source {
-        BedSource::Cache => tracing::info!(path = %cache.path(spec).display(), "bed from the cache"),
+        BedSource::Cache => {
+            tracing::info!(path = %cache.path(spec).display(), "bed from the cache")
+        }
         BedSource::Built => tracing::info!(
             grains = bed.report.grains,
             steps = bed.report.settle_steps,
@@ -178,7 +192,15 @@ fn settled_bed(
             "bed settled and cached"
         ),
     }
-    Ok((bed, source, if source == BedSource::Built { wall } else { 0.0 }))
+    Ok((
+        bed,
+        source,
+        if source == BedSource::Built {
+            wall
+        } else {
+            0.0
+        },
+    ))
 }
 
 fn cmd_run(
@@ -193,7 +215,10 @@ fn cmd_run(
     let spec = read_spec(spec_path)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let resume_bytes = match resume {
-        Some(p) => Some((p, std::fs::read(p).with_context(|| format!("reading {}", p.display()))?)),
+        Some(p) => Some((
+            p,
+            std::fs::read(p).with_context(|| format!("reading {}", p.display()))?,
+        )),
         None => None,
     };
     let (bed, bed_source, bed_wall_s) = settled_bed(&spec, cache, quiet)?;
@@ -291,7 +316,10 @@ fn cmd_bench(threads: usize, steps: u64, grains: Option<usize>, cache: &BedCache
     let wall = t0.elapsed().as_secs_f64();
     let rate = n as f64 * steps as f64 / wall;
     println!("solver={SOLVER_VERSION}");
-    println!("grains={n} steps={steps} threads={threads} dt_s={:e}", world.dt);
+    println!(
+        "grains={n} steps={steps} threads={threads} dt_s={:e}",
+        world.dt
+    );
     println!(
         "wall_s={wall:.3} listed_pairs={} rebuilds={} state_bytes_per_grain={:.0}",
         world.listed_pairs(),

@@ -55,7 +55,10 @@ pub fn default_bed_cache() -> PathBuf {
         return PathBuf::from(p).join("demsweep").join("beds");
     }
     if let Some(p) = std::env::var_os("HOME") {
-        return PathBuf::from(p).join(".cache").join("demsweep").join("beds");
+        return PathBuf::from(p)
+            .join(".cache")
+            .join("demsweep")
+            .join("beds");
     }
     PathBuf::from(".demsweep-cache").join("beds")
 }
@@ -178,8 +181,7 @@ pub fn run_penetration(
     let mut last_checkpoint = Instant::now();
     while !pen.is_done() {
         pen.advance(opts.chunk_steps.max(1));
-        if let (Some(every), Some(path)) = (opts.checkpoint_every, opts.checkpoint_path.as_ref())
-        {
+        if let (Some(every), Some(path)) = (opts.checkpoint_every, opts.checkpoint_path.as_ref()) {
             if last_checkpoint.elapsed().as_secs_f64() >= every && !pen.is_done() {
                 write_atomic(path, &pen.checkpoint())?;
                 last_checkpoint = Instant::now();

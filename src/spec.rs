@@ -376,7 +376,10 @@ impl RunSpec {
             ));
         }
         if !(material.restitution > 0.0 && material.restitution <= 1.0) {
-            return Err(SpecError::rule("material.restitution", "must lie in (0, 1]"));
+            return Err(SpecError::rule(
+                "material.restitution",
+                "must lie in (0, 1]",
+            ));
         }
 
         let i = &raw.intruder;
@@ -553,7 +556,10 @@ fn regular_polygon(n: usize, area: f64) -> Vec<[f64; 2]> {
 fn normalise_polygon(v: &[[f64; 2]], area: f64) -> Result<Vec<[f64; 2]>, SpecError> {
     const FIELD: &str = "intruder.vertices";
     if v.len() < 3 {
-        return Err(SpecError::rule(FIELD, "a polygon needs at least 3 vertices"));
+        return Err(SpecError::rule(
+            FIELD,
+            "a polygon needs at least 3 vertices",
+        ));
     }
     if v.iter().any(|p| !p[0].is_finite() || !p[1].is_finite()) {
         return Err(SpecError::rule(FIELD, "every coordinate must be finite"));
@@ -584,7 +590,10 @@ fn normalise_polygon(v: &[[f64; 2]], area: f64) -> Result<Vec<[f64; 2]>, SpecErr
         if turn * orient <= 1e-12 * scale_len * scale_len {
             return Err(SpecError::rule(
                 FIELD,
-                format!("the polygon must be strictly convex (vertex {} is not)", (k + 1) % n),
+                format!(
+                    "the polygon must be strictly convex (vertex {} is not)",
+                    (k + 1) % n
+                ),
             ));
         }
     }
@@ -638,10 +647,8 @@ mod tests {
     fn equal_area_shapes_have_equal_area() {
         let target = PI * 0.02 * 0.02;
         for shape in ["triangle", "square", "hexagon", "rectangle"] {
-            let s = RunSpec::from_toml(&format!(
-                "[intruder]\nshape = \"{shape}\"\naspect = 2.0\n"
-            ))
-            .unwrap();
+            let s = RunSpec::from_toml(&format!("[intruder]\nshape = \"{shape}\"\naspect = 2.0\n"))
+                .unwrap();
             let Shape::Polygon(v) = &s.intruder.shape else {
                 panic!("{shape} is a polygon")
             };
@@ -675,9 +682,14 @@ mod tests {
         assert_eq!(field_of("[bed]\nd_min = 0.005\n"), "bed.d_min");
         assert_eq!(field_of("[intruder]\nradius = 0.003\n"), "intruder.radius");
         assert_eq!(field_of("[intruder]\nradius = 0.215\n"), "intruder.radius");
-        assert_eq!(field_of("[material]\nfriction_pp = -0.1\n"), "material.friction_pp");
         assert_eq!(
-            field_of("[intruder]\nshape = \"polygon\"\nvertices = [[0,0],[2,0],[1,0.2],[2,2],[0,2]]\n"),
+            field_of("[material]\nfriction_pp = -0.1\n"),
+            "material.friction_pp"
+        );
+        assert_eq!(
+            field_of(
+                "[intruder]\nshape = \"polygon\"\nvertices = [[0,0],[2,0],[1,0.2],[2,2],[0,2]]\n"
+            ),
             "intruder.vertices"
         );
         assert_eq!(field_of("[intruder]\nshape = \"star\"\n"), "intruder.shape");

@@ -201,23 +201,71 @@ pub fn surface_height(
     tops.values().sum::<f64>() / tops.len() as f64
 }
 
-/// Solid fraction in the interior box: one d_max from the side walls and the floor, and
-/// one d_max below the surface (grains counted by their centres).
+/// Points sampled to measure a solid fraction (statistical error ≈ √(φ(1−φ)/n) ≈ 0.0015).
+const SOLID_FRACTION_SAMPLES: usize = 100_000;
+
+/// Solid fraction in the interior box (one d_max from the side walls and the floor, one
+/// d_max below the surface): the share of uniformly sampled points (a fixed sequence) that
+/// fall inside a grain.
 pub fn interior_solid_fraction(grains: &Grains, spec: &RunSpec, surface_z: f64) -> f64 {
     let b = &spec.bed;
-    let (hx, hy) = (0.5 * b.width - b.d_max, 0.5 * b.length - b.d_max);
-    let (z0, z1) = (b.d_max, surface_z - b.d_max);
-    if z1 <= z0 {
+    let lo = Vec3::new(-0.5 * b.width + b.d_max, -0.5 * b.length + b.d_max, b.d_max);
+    let hi = Vec3::new(
+        0.5 * b.width - b.d_max,
+        0.5 * b.length - b.d_max,
+        surface_z - b.d_max,
+    );
+    if hi.z <= lo.z || grains.is_empty() {
         return 0.0;
     }
-    let mut v = 0.0;
+    let cell = b.d_max;
+    let dims = [
+        ((hi.x - lo.x) / cell) as usize + 3,
+        ((hi.y - lo.y) / cell) as usize + 3,
+        ((hi.z - lo.z) / cell) as usize + 3,
+    ];
+    let cell_of = |p: Vec3| -> Option<usize> {
+        let c = [
+            ((p.x - lo.x) / cell + 1.0).floor(),
+            ((p.y - lo.y) / cell + 1.0).floor(),
+            ((p.z - lo.z) / cell + 1.0).floor(),
+        ];
+        if c.iter().zip(dims).any(|(&v, n)| v < 0.0 || v >= n as f64) {
+            return None;
+        }
+        Some((c[2] as usize * dims[1] + c[1] as usize) * dims[0] + c[0] as usize)
+    };
+    let mut cells: Vec<Vec<u32>> = vec![Vec::new(); dims[0] * dims[1] * dims[2]];
     for k in 0..grains.len() {
-        let p = grains.pos[k];
-        if p.x.abs() < hx && p.y.abs() < hy && p.z > z0 && p.z < z1 {
-            v += 4.0 / 3.0 * std::f64::consts::PI * grains.radius[k].powi(3);
+        if let Some(c) = cell_of(grains.pos[k]) {
+            cells[c].push(k as u32);
         }
     }
-    v / (4.0 * hx * hy * (z1 - z0))
+    let mut rng = SplitMix64::new(0x50F7);
+    let mut inside = 0usize;
+    let size = hi - lo;
+    for _ in 0..SOLID_FRACTION_SAMPLES {
+        let p = Vec3::new(
+            lo.x + size.x * rng.next_f64(),
+            lo.y + size.y * rng.next_f64(),
+            lo.z + size.z * rng.next_f64(),
+        );
+        let hit = (-1..=1).any(|dz: i64| {
+            (-1..=1).any(|dy: i64| {
+                (-1..=1).any(|dx: i64| {
+                    let q = p + Vec3::new(dx as f64, dy as f64, dz as f64) * cell;
+                    cell_of(q).is_some_and(|c| {
+                        cells[c].iter().any(|&g| {
+                            let g = g as usize;
+                            (grains.pos[g] - p).norm2() < grains.radius[g] * grains.radius[g]
+                        })
+                    })
+                })
+            })
+        });
+        inside += hit as usize;
+    }
+    inside as f64 / SOLID_FRACTION_SAMPLES as f64
 }
 
 /// Where a bed preparation is.
@@ -358,6 +406,39 @@ mod tests {
         let spec = RunSpec::from_toml("[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.056\n[intruder]\nradius = 0.01\nheight = 0.025\n").unwrap();
         let n = grain_count(&spec);
         assert!((11_000..11_800).contains(&n), "{n}");
+    }
+
+    /// A settled bed is at rest, dense, and in force balance: the floor carries its weight.
+    #[test]
+    fn settled_bed_is_at_rest_dense_and_carried_by_the_floor() {
+        let bed = crate::dem::testbed::small_bed();
+        let w = &bed.world;
+        assert!(bed.report.at_rest, "{:?}", bed.report);
+        let ke = w.grains.kinetic_energy();
+        let pe = w.grains.potential_energy(GRAVITY);
+        assert!(ke < REST * pe, "KE/PE = {}", ke / pe);
+        assert!(bed.report.solid_fraction >= 0.58, "{:?}", bed.report);
+        let weight: f64 = w.grains.mass.iter().sum::<f64>() * GRAVITY;
+        let floor = -w.wall_force(0).z; // the floor's support = −(the grains' push on it)
+        assert!(
+            (floor - weight).abs() < 0.01 * weight,
+            "floor {floor} N, weight {weight} N"
+        );
+        // the surface is near the requested fill height
+        let h = crate::dem::testbed::small_spec().bed.height;
+        assert!(
+            (bed.report.surface_z_m - h).abs() < 0.15 * h,
+            "{:?}",
+            bed.report
+        );
+    }
+
+    #[test]
+    fn bed_round_trips_through_bytes() {
+        let bed = crate::dem::testbed::small_bed();
+        let back = Bed::from_bytes(&bed.to_bytes()).unwrap();
+        assert_eq!(back.world.grains, bed.world.grains);
+        assert!(Bed::from_bytes(b"junk").is_none());
     }
 
     #[test]

@@ -226,8 +226,14 @@ pub fn restitution_of_beta(beta: f64) -> f64 {
     let (mut s, mut v) = (0.0f64, 1.0f64);
     for _ in 0..1_000_000 {
         let (k1s, k1v) = (v, accel(s, v));
-        let (k2s, k2v) = (v + 0.5 * h * k1v, accel(s + 0.5 * h * k1s, v + 0.5 * h * k1v));
-        let (k3s, k3v) = (v + 0.5 * h * k2v, accel(s + 0.5 * h * k2s, v + 0.5 * h * k2v));
+        let (k2s, k2v) = (
+            v + 0.5 * h * k1v,
+            accel(s + 0.5 * h * k1s, v + 0.5 * h * k1v),
+        );
+        let (k3s, k3v) = (
+            v + 0.5 * h * k2v,
+            accel(s + 0.5 * h * k2s, v + 0.5 * h * k2v),
+        );
         let (k4s, k4v) = (v + h * k3v, accel(s + h * k3s, v + h * k3v));
         let s_new = s + h / 6.0 * (k1s + 2.0 * k2s + 2.0 * k3s + k4s);
         let v_new = v + h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
@@ -275,7 +281,7 @@ mod tests {
     fn sphere_sphere_geometry() {
         let t = sphere_sphere(Vec3::new(0.0, 0.0, 1.9), Vec3::ZERO, 1.0, 1.0).unwrap();
         assert!((t.overlap - 0.1).abs() < 1e-12);
-        assert_eq!(t.normal, Vec3::new(0.0, 0.0, 1.0));
+        assert!((t.normal - Vec3::new(0.0, 0.0, 1.0)).norm() < 1e-15);
         assert!(sphere_sphere(Vec3::new(2.0, 0.0, 0.0), Vec3::ZERO, 1.0, 1.0).is_none());
     }
 
@@ -325,13 +331,19 @@ mod tests {
         assert!(xi.dot(n).abs() < 1e-20);
     }
 
+    /// DESIGN.md expected the LIGGGHTS β to miss e by a few percent under Hertz. Integrating
+    /// the collision (s'' = −s^{3/2} + √5 β s^{1/4} s') says otherwise: with γ ∝ √(S_n m*)
+    /// and the factor 2√(5/6) the linear-spring β gives e to about 1e-6. This test pins that
+    /// finding; the "exact" calibration is kept for users who want it stated.
     #[test]
-    fn liggghts_restitution_is_close_to_but_not_e() {
+    fn liggghts_beta_is_exact_under_hertz() {
         for e in [0.3, 0.5, 0.9] {
             let got = restitution_of_beta(beta_liggghts(e));
-            assert!((got - e).abs() / e < 0.15, "e = {e}: {got}");
-            assert!((got - e).abs() / e > 1e-3, "e = {e}: {got} should differ");
+            assert!((got - e).abs() < 1e-5, "e = {e}: {got}");
+            assert!((beta_exact(e) - beta_liggghts(e)).abs() < 1e-5);
         }
+        // and the integrator is not blind to β: no damping, no loss
+        assert!((restitution_of_beta(0.0) - 1.0).abs() < 1e-6);
     }
 
     #[test]
@@ -340,5 +352,198 @@ mod tests {
             let got = restitution_of_beta(beta_exact(e));
             assert!((got - e).abs() < 1e-4, "e = {e}: {got}");
         }
+    }
+}
+
+/// Validation against theory: binary collisions (restitution, Hertz contact time), a grain
+/// resting on the floor (static Hertz overlap) and Coulomb sliding, run through the whole
+/// solver (lists, pair and body passes, integrator).
+///
+/// Hertz theory of a head-on collision at relative speed v, k = (4/3) E* √R*:
+/// δ_max = (5 m* v² / (4 k))^{2/5} and duration t_c = 2.9432 δ_max / v. At rest on a floor,
+/// m g = k δ^{3/2}. On a slope of angle θ a block sticks while tan θ < μ and otherwise
+/// slides with acceleration g (sin θ − μ cos θ).
+#[cfg(test)]
+mod validation {
+    use super::*;
+    use crate::dem::grains::Grains;
+    use crate::dem::neighbors::Wall;
+    use crate::dem::world::{Laws, World};
+
+    const E: f64 = 48.8e6;
+    const NU: f64 = 0.3;
+    const RHO: f64 = 1500.0;
+    const R: f64 = 0.0015;
+
+    fn laws(beta: f64, mu: f64) -> Laws {
+        let l = ContactLaw::new(E, NU, beta, mu);
+        Laws {
+            grain: l,
+            wall: l,
+            intruder: l,
+        }
+    }
+
+    /// Critical step of the paper's Eq. 4 for radius R.
+    fn t_max() -> f64 {
+        let g = E / (2.0 * (1.0 + NU));
+        std::f64::consts::PI * R / (0.163 * NU + 0.8766) * (RHO / g).sqrt()
+    }
+
+    /// Two equal grains approaching head-on at relative speed `v`; returns the measured
+    /// restitution and the contact duration (s).
+    fn collide(beta: f64, v: f64) -> (f64, f64) {
+        let mut g = Grains::default();
+        g.push(Vec3::new(-R - 1e-5, 0.0, 0.0), R, RHO);
+        g.push(Vec3::new(R + 1e-5, 0.0, 0.0), R, RHO);
+        g.vel[0] = Vec3::new(0.5 * v, 0.0, 0.0);
+        g.vel[1] = Vec3::new(-0.5 * v, 0.0, 0.0);
+        let dt = 0.01 * t_max();
+        let mut w = World::new(g, vec![], Vec3::ZERO, dt, laws(beta, 0.5), 1e-4);
+        let mut touching_steps = 0u64;
+        let mut touched = false;
+        for _ in 0..2_000_000 {
+            w.step();
+            let (a, b) = (w.grains.pos[0], w.grains.pos[1]);
+            let in_contact = (a - b).norm() < 2.0 * R;
+            if in_contact {
+                touching_steps += 1;
+                touched = true;
+            } else if touched {
+                break;
+            }
+        }
+        let ids = &w.grains.id;
+        let (v0, v1) = if ids[0] == 0 {
+            (w.grains.vel[0], w.grains.vel[1])
+        } else {
+            (w.grains.vel[1], w.grains.vel[0])
+        };
+        ((v1.x - v0.x) / v, touching_steps as f64 * dt)
+    }
+
+    #[test]
+    fn exact_damping_rebounds_with_e() {
+        for e in [0.3, 0.5, 0.9] {
+            let (measured, _) = collide(beta_exact(e), 0.1);
+            assert!(
+                (measured - e).abs() / e < 0.01,
+                "e = {e}: measured {measured}"
+            );
+        }
+    }
+
+    #[test]
+    fn liggghts_damping_restitution_is_speed_independent() {
+        for e in [0.3, 0.5, 0.9] {
+            let beta = beta_liggghts(e);
+            let (slow, _) = collide(beta, 0.05);
+            let (fast, _) = collide(beta, 0.5);
+            assert!(
+                (slow - fast).abs() / slow < 0.01,
+                "e = {e}: {slow} vs {fast}"
+            );
+            // and the solver says how far from e it is
+            let predicted = restitution_of_beta(beta);
+            assert!(
+                (slow - predicted).abs() / predicted < 0.01,
+                "e = {e}: {slow} vs {predicted}"
+            );
+        }
+    }
+
+    #[test]
+    fn undamped_contact_lasts_the_hertz_time() {
+        let v = 0.1;
+        let (e, duration) = collide(0.0, v);
+        let m_eff = 0.5 * RHO * 4.0 / 3.0 * std::f64::consts::PI * R.powi(3);
+        let r_eff = 0.5 * R;
+        let e_star = E / (2.0 * (1.0 - NU * NU));
+        let k = 4.0 / 3.0 * e_star * r_eff.sqrt();
+        let delta_max = (5.0 * m_eff * v * v / (4.0 * k)).powf(0.4);
+        let t_c = 2.9432 * delta_max / v;
+        assert!((duration - t_c).abs() / t_c < 0.02, "{duration} vs {t_c}");
+        assert!((e - 1.0).abs() < 0.01, "elastic: {e}");
+    }
+
+    fn floor() -> Vec<Wall> {
+        vec![Wall {
+            point: Vec3::ZERO,
+            normal: Vec3::new(0.0, 0.0, 1.0),
+        }]
+    }
+
+    #[test]
+    fn resting_grain_has_the_static_hertz_overlap() {
+        let mut g = Grains::default();
+        g.push(Vec3::new(0.0, 0.0, R), R, RHO);
+        let m = g.mass[0];
+        let gravity = 9.81;
+        let dt = 0.2 * t_max();
+        let mut w = World::new(
+            g,
+            floor(),
+            Vec3::new(0.0, 0.0, -gravity),
+            dt,
+            laws(beta_liggghts(0.5), 0.5),
+            1e-4,
+        );
+        w.run((0.05 / dt) as u64);
+        let overlap = R - w.grains.pos[0].z;
+        let e_star = E / (2.0 * (1.0 - NU * NU));
+        let theory = (3.0 * m * gravity / (4.0 * e_star * R.sqrt())).powf(2.0 / 3.0);
+        assert!(
+            (overlap - theory).abs() / theory < 0.01,
+            "{overlap} vs {theory}"
+        );
+        assert!(w.grains.vel[0].norm() < 1e-6);
+    }
+
+    /// A grain with its rotation locked on a floor, gravity tilted by θ with tan θ = ratio μ.
+    fn on_slope(ratio: f64, mu: f64) -> (World, f64) {
+        let theta = (ratio * mu).atan();
+        let gravity = 9.81;
+        let mut g = Grains::default();
+        let m = RHO * 4.0 / 3.0 * std::f64::consts::PI * R.powi(3);
+        let e_star = E / (2.0 * (1.0 - NU * NU));
+        let rest = (3.0 * m * gravity * theta.cos() / (4.0 * e_star * R.sqrt())).powf(2.0 / 3.0);
+        g.push(Vec3::new(0.0, 0.0, R - rest), R, RHO);
+        g.inv_inertia[0] = 0.0;
+        let dt = 0.2 * t_max();
+        let w = World::new(
+            g,
+            floor(),
+            Vec3::new(gravity * theta.sin(), 0.0, -gravity * theta.cos()),
+            dt,
+            laws(beta_liggghts(0.5), mu),
+            1e-4,
+        );
+        (w, theta)
+    }
+
+    #[test]
+    fn coulomb_sticks_below_the_limit() {
+        let (mut w, _) = on_slope(0.8, 0.5);
+        w.run((0.05 / w.dt) as u64);
+        let p = w.grains.pos[0];
+        assert!(w.grains.vel[0].norm() < 1e-6, "{:?}", w.grains.vel[0]);
+        // only the elastic creep of the tangential spring: far below a grain size
+        assert!(p.x.abs() < 1e-5, "crept {} m", p.x);
+    }
+
+    #[test]
+    fn coulomb_slides_above_the_limit_at_the_coulomb_rate() {
+        let mu = 0.5;
+        let (mut w, theta) = on_slope(1.2, mu);
+        w.run((0.01 / w.dt) as u64);
+        let (t1, v1) = (w.steps as f64 * w.dt, w.grains.vel[0].x);
+        w.run((0.02 / w.dt) as u64);
+        let (t2, v2) = (w.steps as f64 * w.dt, w.grains.vel[0].x);
+        let accel = (v2 - v1) / (t2 - t1);
+        let theory = 9.81 * (theta.sin() - mu * theta.cos());
+        assert!(
+            (accel - theory).abs() / theory < 0.01,
+            "{accel} vs {theory}"
+        );
     }
 }

@@ -91,8 +91,8 @@ impl Section {
                 for k in 0..n {
                     let (a, b) = (vertices[k], vertices[(k + 1) % n]);
                     let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
-                    let t = (((x - a[0]) * ex + (y - a[1]) * ey) / (ex * ex + ey * ey))
-                        .clamp(0.0, 1.0);
+                    let t =
+                        (((x - a[0]) * ex + (y - a[1]) * ey) / (ex * ex + ey * ey)).clamp(0.0, 1.0);
                     let q = [a[0] + t * ex, a[1] + t * ey];
                     let d2 = (x - q[0]).powi(2) + (y - q[1]).powi(2);
                     if d2 < best_d2 {
@@ -321,7 +321,7 @@ mod tests {
         // mostly outside: lateral
         let t = sphere_prism(&s, 0.0, 0.05, Vec3::new(0.0215, 0.0, -0.0003), R).unwrap();
         assert_eq!(t.face, Face::Lateral);
-        assert_eq!(t.face_normal, Vec3::new(1.0, 0.0, 0.0));
+        assert!((t.face_normal - Vec3::new(1.0, 0.0, 0.0)).norm() < 1e-15);
     }
 
     #[test]
@@ -339,7 +339,10 @@ mod tests {
         assert!((t.touch.overlap - 0.0005).abs() < 1e-12);
         // a corner of the bottom rim, straight below the vertex: bottom face
         let c = Vec3::new(v[0] * 0.999, v[1] * 0.999, -0.0015);
-        assert_eq!(sphere_prism(&s, 0.0, 0.05, c, R).unwrap().face, Face::Bottom);
+        assert_eq!(
+            sphere_prism(&s, 0.0, 0.05, c, R).unwrap().face,
+            Face::Bottom
+        );
     }
 
     #[test]

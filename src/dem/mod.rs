@@ -17,6 +17,8 @@ pub mod grains;
 pub mod intruder;
 pub mod neighbors;
 pub mod penetration;
+#[cfg(test)]
+pub mod testbed;
 pub mod vec3;
 pub mod world;
 
@@ -53,8 +55,10 @@ pub fn damping_beta(spec: &RunSpec) -> f64 {
     }
 }
 
-/// The restitution a binary collision really has with the spec's damping (for the
-/// "liggghts" form it differs from e by a few percent; DESIGN.md §2).
+/// The restitution a binary Hertz collision really has with the spec's damping. DESIGN.md
+/// §2 expected the "liggghts" form to miss e by a few percent; integrating the collision
+/// shows it within about 1e-6 of e (see `contact::tests::liggghts_beta_is_exact_under_hertz`),
+/// so both forms report e here, and run.json carries the figure.
 pub fn effective_restitution(spec: &RunSpec) -> f64 {
     restitution_of_beta(damping_beta(spec))
 }

@@ -168,23 +168,37 @@ pub fn rebuild(
         };
         return;
     }
-    let (lo, hi) = grains.pos.par_iter().fold(
-        || (Vec3::new(f64::MAX, f64::MAX, f64::MAX), Vec3::new(f64::MIN, f64::MIN, f64::MIN)),
-        |(lo, hi), p| {
-            (
-                Vec3::new(lo.x.min(p.x), lo.y.min(p.y), lo.z.min(p.z)),
-                Vec3::new(hi.x.max(p.x), hi.y.max(p.y), hi.z.max(p.z)),
-            )
-        },
-    ).reduce(
-        || (Vec3::new(f64::MAX, f64::MAX, f64::MAX), Vec3::new(f64::MIN, f64::MIN, f64::MIN)),
-        |a, b| {
-            (
-                Vec3::new(a.0.x.min(b.0.x), a.0.y.min(b.0.y), a.0.z.min(b.0.z)),
-                Vec3::new(a.1.x.max(b.1.x), a.1.y.max(b.1.y), a.1.z.max(b.1.z)),
-            )
-        },
-    );
+    let (lo, hi) = grains
+        .pos
+        .par_iter()
+        .fold(
+            || {
+                (
+                    Vec3::new(f64::MAX, f64::MAX, f64::MAX),
+                    Vec3::new(f64::MIN, f64::MIN, f64::MIN),
+                )
+            },
+            |(lo, hi), p| {
+                (
+                    Vec3::new(lo.x.min(p.x), lo.y.min(p.y), lo.z.min(p.z)),
+                    Vec3::new(hi.x.max(p.x), hi.y.max(p.y), hi.z.max(p.z)),
+                )
+            },
+        )
+        .reduce(
+            || {
+                (
+                    Vec3::new(f64::MAX, f64::MAX, f64::MAX),
+                    Vec3::new(f64::MIN, f64::MIN, f64::MIN),
+                )
+            },
+            |a, b| {
+                (
+                    Vec3::new(a.0.x.min(b.0.x), a.0.y.min(b.0.y), a.0.z.min(b.0.z)),
+                    Vec3::new(a.1.x.max(b.1.x), a.1.y.max(b.1.y), a.1.z.max(b.1.z)),
+                )
+            },
+        );
     let r_max = grains.radius.iter().cloned().fold(0.0, f64::max);
     let mut cell = 2.0 * r_max + skin;
     let extent = hi - lo;

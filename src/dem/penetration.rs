@@ -260,3 +260,110 @@ impl Penetration {
         Ok(p)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::testbed::{small_bed, small_spec};
+
+    fn run_with_threads(threads: usize) -> (String, Vec<u64>) {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut p = Penetration::new(&small_spec(), small_bed().clone());
+            while !p.is_done() {
+                p.advance(1000);
+            }
+            let bits = p.world.grains.pos.iter().map(|v| v.x.to_bits()).collect();
+            (p.curve.to_csv(), bits)
+        })
+    }
+
+    #[test]
+    fn same_curve_to_the_bit_at_any_thread_count() {
+        let (one, pos1) = run_with_threads(1);
+        let (two, pos2) = run_with_threads(2);
+        let (five, pos5) = run_with_threads(5);
+        assert_eq!(one, two);
+        assert_eq!(one, five);
+        assert_eq!(pos1, pos2);
+        assert_eq!(pos1, pos5);
+        // the curve is a real one: the intruder met the bed
+        let c = Curve::from_csv(&one).unwrap();
+        assert!(c.samples.iter().any(|s| s.f_bottom_n > 0.0));
+    }
+
+    #[test]
+    fn resumed_run_ends_with_the_same_curve() {
+        let spec = small_spec();
+        let mut straight = Penetration::new(&spec, small_bed().clone());
+        let mut half = straight.clone();
+        while !straight.is_done() {
+            straight.advance(777);
+        }
+        half.advance(straight.steps_total / 2 + 13);
+        let bytes = half.checkpoint();
+        drop(half);
+        let mut resumed = Penetration::resume(&spec, &bytes).unwrap();
+        while !resumed.is_done() {
+            resumed.advance(1000);
+        }
+        assert_eq!(resumed.curve.to_csv(), straight.curve.to_csv());
+        assert_eq!(resumed.world.grains, straight.world.grains);
+    }
+
+    #[test]
+    fn checkpoint_of_another_spec_is_refused() {
+        let p = Penetration::new(&small_spec(), small_bed().clone());
+        let other = small_spec()
+            .with_raw(|r| r.intruder.velocity = 0.2)
+            .unwrap();
+        assert!(matches!(
+            Penetration::resume(&other, &p.checkpoint()),
+            Err(CheckpointError::OtherSpec { .. })
+        ));
+        assert_eq!(
+            Penetration::resume(&small_spec(), b"garbage"),
+            Err(CheckpointError::Format)
+        );
+    }
+
+    #[test]
+    fn protocol_starts_above_the_surface_and_ends_at_depth_l() {
+        let spec = small_spec();
+        let mut p = Penetration::new(&spec, small_bed().clone());
+        let first = p.progress();
+        assert!((first.depth_m + spec.bed.d_max).abs() < 1e-12);
+        while !p.is_done() {
+            p.advance(5000);
+        }
+        let last = p.progress();
+        assert!(
+            (last.depth_m - spec.intruder.height).abs()
+                < spec.intruder.velocity * p.world.dt * 1.01
+        );
+        let c = p.curve();
+        // windows of sample_travel (a whole number of steps: within one step of 0.25 mm)
+        let d = c.samples[1].depth_m - c.samples[0].depth_m;
+        let step = spec.intruder.velocity * p.world.dt;
+        assert!((d - spec.solver.sample_travel).abs() <= step, "{d}");
+        // the resisting force on the bottom grows with depth
+        let early: f64 = c
+            .samples
+            .iter()
+            .filter(|s| s.depth_m > 0.0 && s.depth_m < 0.002)
+            .map(|s| s.f_bottom_n)
+            .sum();
+        let late: f64 = c
+            .samples
+            .iter()
+            .filter(|s| s.depth_m > 0.006)
+            .map(|s| s.f_bottom_n)
+            .sum();
+        assert!(late > early, "{early} vs {late}");
+        let m = p.metrics();
+        assert!(m.inertial_warning, "v = 0.1 m/s is not quasistatic");
+    }
+}

@@ -149,7 +149,8 @@ impl World {
             .count()
     }
 
-    /// Total force of closed contacts on wall `w` from the grains (the wall's reaction), N.
+    /// Total force the grains exert on wall `w` in the last force pass, N (a bed pushes
+    /// the floor down: negative z).
     pub fn wall_force(&self, w: usize) -> Vec3 {
         let mut f = Vec3::ZERO;
         for (k, &b) in self.bodies.body.iter().enumerate() {
@@ -165,8 +166,8 @@ impl World {
         let n = self.grains.len();
         let grain = n * (5 * 24 + 4 * 8 + 4 + 24);
         let pair = self.pairs.len() * (4 + 24 + 48 + 4) + 2 * 4 * (n + 1);
-        let body = self.bodies.body.len() * (1 + 4 + 24 + std::mem::size_of::<BodyOut>())
-            + 4 * (n + 1);
+        let body =
+            self.bodies.body.len() * (1 + 4 + 24 + std::mem::size_of::<BodyOut>()) + 4 * (n + 1);
         grain + pair + body
     }
 
@@ -248,12 +249,7 @@ impl World {
             dt: self.dt,
         };
         let n = g.len();
-        pair_rows(
-            &ctx,
-            0..n,
-            &mut self.pairs.history,
-            &mut self.pairs.out,
-        );
+        pair_rows(&ctx, 0..n, &mut self.pairs.history, &mut self.pairs.out);
 
         let walls = &self.walls;
         let intruder = self.intruder.as_ref();
@@ -278,7 +274,8 @@ impl World {
         let bodies = &self.bodies;
         let gravity = self.gravity;
         let g = &mut self.grains;
-        let (mass, radius, inv_mass, inv_inertia) = (&g.mass, &g.radius, &g.inv_mass, &g.inv_inertia);
+        let (mass, radius, inv_mass, inv_inertia) =
+            (&g.mass, &g.radius, &g.inv_mass, &g.inv_inertia);
         g.force
             .par_chunks_mut(GRAIN_CHUNK)
             .zip(g.torque.par_chunks_mut(GRAIN_CHUNK))
