@@ -289,11 +289,11 @@ fn cmd_run(
     Ok(())
 }
 
-/// The standard bench bed (the bed of `shared/peers/liggghts`): 80 × 80 mm box, fill 56 mm,
+/// The standard bench bed (the bed of `shared/peers/liggghts`): 80 × 80 mm box, fill 58 mm,
 /// Table 1 material; a wider box of the same kind for `grains`.
 fn bench_spec(grains: Option<usize>) -> Result<RunSpec> {
     let base = RunSpec::from_toml(
-        "[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.056\n[intruder]\nradius = 0.01\nheight = 0.025\nvelocity = 0.02\n",
+        "[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.058\n[intruder]\nradius = 0.01\nheight = 0.025\nvelocity = 0.02\n",
     )?;
     let Some(target) = grains else {
         return Ok(base);
@@ -311,6 +311,7 @@ fn cmd_bench(threads: usize, steps: u64, grains: Option<usize>, cache: &BedCache
     let mut world = bed.world;
     let n = world.grains.len();
     world.run(100.min(steps)); // warm-up
+    let rebuilds_before = world.rebuilds;
     let t0 = Instant::now();
     world.run(steps);
     let wall = t0.elapsed().as_secs_f64();
@@ -323,7 +324,7 @@ fn cmd_bench(threads: usize, steps: u64, grains: Option<usize>, cache: &BedCache
     println!(
         "wall_s={wall:.3} listed_pairs={} rebuilds={} state_bytes_per_grain={:.0}",
         world.listed_pairs(),
-        world.rebuilds,
+        world.rebuilds - rebuilds_before,
         world.heap_bytes() as f64 / n as f64
     );
     println!("particle_steps_per_s={rate:.0}");

@@ -10,8 +10,8 @@
 //!    tangential springs loaded.
 //!
 //! The grain count is chosen to reach the fill height `bed.height`:
-//! N = φ_fill W L H / E[π d³/6] with φ_fill = 0.60, the bulk fraction (walls included) such
-//! beds reach. The solid fraction reported is measured in the interior (one d_max away from
+//! N = φ_fill W L H / E[π d³/6] with φ_fill = 0.575, the bulk fraction (walls and the rough
+//! surface included) that such beds reach to their mean top height. The solid fraction reported is measured in the interior (one d_max away from
 //! walls, floor and surface), so wall layering does not bias it.
 
 use super::grains::Grains;
@@ -23,7 +23,7 @@ use crate::spec::{sha256_hex, RunSpec};
 use serde::{Deserialize, Serialize};
 
 /// Bulk solid fraction assumed when sizing a bed to its fill height.
-pub const FILL_FRACTION: f64 = 0.60;
+pub const FILL_FRACTION: f64 = 0.575;
 /// Steps between two rest checks.
 const CHECK_EVERY: u64 = 1000;
 /// E_kin / E_pot that ends the frictionless phase.
@@ -403,14 +403,14 @@ mod tests {
 
     #[test]
     fn grain_count_fills_the_height() {
-        let spec = RunSpec::from_toml("[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.056\n[intruder]\nradius = 0.01\nheight = 0.025\n").unwrap();
+        let spec = RunSpec::from_toml("[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.058\n[intruder]\nradius = 0.01\nheight = 0.025\n").unwrap();
         let n = grain_count(&spec);
         assert!((11_000..11_800).contains(&n), "{n}");
     }
 
-    /// A settled bed is at rest, dense, and in force balance: the floor carries its weight.
+    /// A settled bed is at rest and dense, and the container holds exactly its weight.
     #[test]
-    fn settled_bed_is_at_rest_dense_and_carried_by_the_floor() {
+    fn settled_bed_is_at_rest_dense_and_in_force_balance() {
         let bed = crate::dem::testbed::small_bed();
         let w = &bed.world;
         assert!(bed.report.at_rest, "{:?}", bed.report);
@@ -419,17 +419,39 @@ mod tests {
         assert!(ke < REST * pe, "KE/PE = {}", ke / pe);
         assert!(bed.report.solid_fraction >= 0.58, "{:?}", bed.report);
         let weight: f64 = w.grains.mass.iter().sum::<f64>() * GRAVITY;
-        let floor = -w.wall_force(0).z; // the floor's support = −(the grains' push on it)
+        // floor plus the side walls' friction: exact to the residual inertia of a bed at rest
+        let support: f64 = (0..5).map(|k| -w.wall_force(k).z).sum();
         assert!(
-            (floor - weight).abs() < 0.01 * weight,
-            "floor {floor} N, weight {weight} N"
+            (support - weight).abs() < 1e-3 * weight,
+            "{support} vs {weight}"
         );
         // the surface is near the requested fill height
         let h = crate::dem::testbed::small_spec().bed.height;
         assert!(
-            (bed.report.surface_z_m - h).abs() < 0.15 * h,
+            (bed.report.surface_z_m - h).abs() < 0.1 * h,
             "{:?}",
             bed.report
+        );
+    }
+
+    /// The floor carries the weight of a shallow bed within 1%. Side walls with friction take
+    /// a share that grows with height over width (Janssen): 1.3% in the 30 × 30 × 20 mm test
+    /// bed, so this check uses a bed 3.5 times wider than deep.
+    #[test]
+    fn floor_carries_the_weight_of_a_shallow_bed() {
+        let spec = RunSpec::from_toml(
+            "[bed]\nwidth = 0.056\nlength = 0.056\nheight = 0.016\nseed = 4\n\
+             [intruder]\nradius = 0.0045\nheight = 0.008\n",
+        )
+        .unwrap();
+        let bed = BedBuilder::new(&spec).build();
+        let w = &bed.world;
+        assert!(bed.report.at_rest);
+        let weight: f64 = w.grains.mass.iter().sum::<f64>() * GRAVITY;
+        let floor = -w.wall_force(0).z; // the floor's support = −(the grains' push on it)
+        assert!(
+            (floor - weight).abs() < 0.01 * weight,
+            "floor {floor} N, weight {weight} N"
         );
     }
 

@@ -4,10 +4,10 @@ use super::bed::{Bed, BedBuilder};
 use crate::spec::RunSpec;
 use std::sync::OnceLock;
 
-/// A ~470-grain bed in a 26 × 26 mm box with a 4.5 mm intruder, fast enough for tests.
+/// A ~550-grain bed in a 30 × 30 mm box with a 4.5 mm intruder, fast enough for tests.
 pub fn small_spec() -> RunSpec {
     RunSpec::from_toml(
-        "[bed]\nwidth = 0.026\nlength = 0.026\nheight = 0.022\nseed = 3\n\
+        "[bed]\nwidth = 0.030\nlength = 0.030\nheight = 0.020\nseed = 3\n\
          [intruder]\nradius = 0.0045\nheight = 0.008\nvelocity = 0.1\n",
     )
     .expect("the test spec is valid")

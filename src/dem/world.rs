@@ -226,6 +226,12 @@ impl World {
         self.steps += 1;
     }
 
+    /// Evaluates every contact force once, without moving anything (benchmarks: the
+    /// tangential springs advance as in a step, so this is not for use mid-run).
+    pub fn evaluate_forces(&mut self) {
+        self.force_pass(None);
+    }
+
     /// Advances `n` steps.
     pub fn run(&mut self, n: u64) {
         for _ in 0..n {

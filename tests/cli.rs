@@ -1,0 +1,198 @@
+//! Black-box tests of `demsweep run`: the real binary on small beds.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_demsweep");
+
+/// A bed cache shared by the tests of this binary (beds are keyed, so sharing is safe).
+fn bed_cache() -> PathBuf {
+    PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("cli-bed-cache")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join("cli")
+        .join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn demsweep(args: &[&str]) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .env("DEMSWEEP_BED_CACHE", bed_cache())
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap()
+}
+
+/// A ~470-grain bed, fast enough for a test.
+const SMALL: &str = "[bed]\nwidth = 0.026\nlength = 0.026\nheight = 0.022\nseed = 5\n\
+                     [intruder]\nradius = 0.0045\nheight = 0.008\nvelocity = 0.05\n";
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn bad_specs_exit_nonzero_naming_the_field_and_write_nothing() {
+    let dir = temp_dir("bad");
+    let cases = [
+        ("[bed]\nwidht = 0.3\n", "widht"),
+        ("[material]\ndensity = nan\n", "material.density"),
+        ("[bed]\nd_max = -0.004\n", "bed.d_max"),
+        ("[bed]\nd_min = 0.005\n", "bed.d_min"),
+        ("[intruder]\nradius = 0.004\n", "intruder.radius"),
+        ("[bed]\nwidth = 0.05\n", "intruder.radius"),
+        (
+            "[intruder]\nshape = \"polygon\"\nvertices = [[0,0],[2,0],[1,0.3],[2,2],[0,2]]\n",
+            "intruder.vertices",
+        ),
+        ("[material]\nfriction_pp = -0.2\n", "material.friction_pp"),
+    ];
+    for (k, (text, field)) in cases.iter().enumerate() {
+        let spec = write(&dir, &format!("bad{k}.toml"), text);
+        let out = dir.join(format!("out{k}"));
+        let o = demsweep(&[
+            "run",
+            "--spec",
+            spec.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{text}: should fail");
+        assert!(
+            stderr.contains(field),
+            "{text}: stderr does not name {field}: {stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(
+            !out.exists(),
+            "{text}: a failed spec must not create {}",
+            out.display()
+        );
+    }
+}
+
+#[test]
+fn run_writes_curve_and_run_json() {
+    let dir = temp_dir("run");
+    let spec = write(&dir, "small.toml", SMALL);
+    let out = dir.join("out");
+    let o = demsweep(&[
+        "run",
+        "--spec",
+        spec.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--threads",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary = String::from_utf8_lossy(&o.stdout);
+    assert!(summary.starts_with("done:"), "{summary}");
+    let csv = std::fs::read_to_string(out.join("curve.csv")).unwrap();
+    assert!(csv.starts_with(
+        "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n\n"
+    ));
+    assert!(csv.lines().count() > 20);
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
+    for key in [
+        "grains",
+        "steps",
+        "dt_s",
+        "wall_s",
+        "particle_steps_per_s",
+        "solid_fraction",
+        "surface_z_m",
+        "inertial_number",
+        "solver_version",
+        "spec_hash",
+    ] {
+        assert!(!run[key].is_null(), "run.json lacks {key}: {run}");
+    }
+    assert!(run["grains"].as_u64().unwrap() > 300);
+    assert!(run["solid_fraction"].as_f64().unwrap() >= 0.58);
+    assert!(!out.join("checkpoint.bin").exists());
+}
+
+/// A run killed after writing a checkpoint, resumed with `--resume`, ends with the same
+/// curve, byte for byte, as a run that never stopped.
+#[test]
+fn killed_run_resumed_from_its_checkpoint_gives_the_same_curve() {
+    let dir = temp_dir("resume");
+    let spec = write(
+        &dir,
+        "small.toml",
+        &SMALL.replace("velocity = 0.05", "velocity = 0.02"),
+    );
+    let spec = spec.to_str().unwrap();
+    let straight = dir.join("straight");
+    let o = demsweep(&[
+        "run",
+        "--spec",
+        spec,
+        "--out",
+        straight.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let killed = dir.join("killed");
+    let mut child = Command::new(BIN)
+        .args([
+            "run",
+            "--spec",
+            spec,
+            "--out",
+            killed.to_str().unwrap(),
+            "--quiet",
+            "--checkpoint-every",
+            "0.2",
+        ])
+        .env("DEMSWEEP_BED_CACHE", bed_cache())
+        .spawn()
+        .unwrap();
+    let checkpoint = killed.join("checkpoint.bin");
+    let t0 = Instant::now();
+    while !checkpoint.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no checkpoint written"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before a checkpoint"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(!killed.join("curve.csv").exists());
+
+    let resumed = dir.join("resumed");
+    let o = demsweep(&[
+        "run",
+        "--spec",
+        spec,
+        "--out",
+        resumed.to_str().unwrap(),
+        "--quiet",
+        "--resume",
+        checkpoint.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let a = std::fs::read(straight.join("curve.csv")).unwrap();
+    let b = std::fs::read(resumed.join("curve.csv")).unwrap();
+    assert_eq!(a, b, "resumed curve differs");
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(resumed.join("run.json")).unwrap()).unwrap();
+    assert_eq!(run["resumed"], serde_json::Value::Bool(true));
+}
