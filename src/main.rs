@@ -289,11 +289,11 @@ fn cmd_run(
     Ok(())
 }
 
-/// The standard bench bed (the bed of `shared/peers/liggghts`): 80 × 80 mm box, fill 58 mm,
+/// The standard bench bed (the bed of `shared/peers/liggghts`): 80 × 80 mm box, fill 53.5 mm,
 /// Table 1 material; a wider box of the same kind for `grains`.
 fn bench_spec(grains: Option<usize>) -> Result<RunSpec> {
     let base = RunSpec::from_toml(
-        "[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.058\n[intruder]\nradius = 0.01\nheight = 0.025\nvelocity = 0.02\n",
+        "[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.0535\n[intruder]\nradius = 0.01\nheight = 0.025\nvelocity = 0.02\n",
     )?;
     let Some(target) = grains else {
         return Ok(base);

@@ -87,9 +87,25 @@ impl BedCache {
 
     /// The cached bed of `spec`, if there is a readable one.
     pub fn load(&self, spec: &RunSpec) -> Option<Bed> {
-        let bytes = std::fs::read(self.path(spec)).ok()?;
-        let bed = Bed::from_bytes(&bytes)?;
+        let file = std::fs::File::open(self.path(spec)).ok()?;
+        let bed = Bed::read_from(std::io::BufReader::new(file))?;
         (bed.key == bed_key(spec)).then_some(bed)
+    }
+
+    /// Stores a bed (a temporary file, then a rename: readers never see half a bed).
+    pub fn store(&self, spec: &RunSpec, bed: &Bed) -> Result<(), RunError> {
+        let path = self.path(spec);
+        std::fs::create_dir_all(&self.dir).map_err(io_err(&self.dir))?;
+        let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+        let file = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
+        let mut w = std::io::BufWriter::new(file);
+        bed.write_to(&mut w).map_err(|e| RunError::Io {
+            path: tmp.clone(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+        std::io::Write::flush(&mut w).map_err(io_err(&tmp))?;
+        drop(w);
+        std::fs::rename(&tmp, &path).map_err(io_err(&path))
     }
 
     /// The cached bed, or a new one built (calling `on_check` after every check interval)
@@ -107,7 +123,7 @@ impl BedCache {
             on_check(&builder);
         }
         let bed = builder.finish();
-        write_atomic(&self.path(spec), &bed.to_bytes())?;
+        self.store(spec, &bed)?;
         Ok((bed, BedSource::Built))
     }
 }

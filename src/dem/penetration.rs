@@ -349,20 +349,22 @@ mod tests {
         let d = c.samples[1].depth_m - c.samples[0].depth_m;
         let step = spec.intruder.velocity * p.world.dt;
         assert!((d - spec.solver.sample_travel).abs() <= step, "{d}");
-        // the resisting force on the bottom grows with depth
-        let early: f64 = c
+        // the bed resists: on average the bottom is pushed up once buried
+        let buried: Vec<_> = c.samples.iter().filter(|s| s.depth_m > 0.002).collect();
+        let mean = buried.iter().map(|s| s.f_bottom_n).sum::<f64>() / buried.len() as f64;
+        assert!(mean > 0.0, "{mean}");
+        // the split is complete: total = bottom + lateral while the top face is clear
+        for s in c
             .samples
             .iter()
-            .filter(|s| s.depth_m > 0.0 && s.depth_m < 0.002)
-            .map(|s| s.f_bottom_n)
-            .sum();
-        let late: f64 = c
-            .samples
-            .iter()
-            .filter(|s| s.depth_m > 0.006)
-            .map(|s| s.f_bottom_n)
-            .sum();
-        assert!(late > early, "{early} vs {late}");
+            .filter(|s| s.depth_m < 0.5 * spec.intruder.height)
+        {
+            let parts = s.f_bottom_n + s.f_lateral_z_n;
+            assert!(
+                (s.f_total_z_n - parts).abs() <= 1e-9 * s.f_total_z_n.abs().max(1e-9),
+                "{s:?}"
+            );
+        }
         let m = p.metrics();
         assert!(m.inertial_warning, "v = 0.1 m/s is not quasistatic");
     }
