@@ -1,0 +1,266 @@
+//! Small numeric helpers shared by the fits: ordinary least squares of a straight line,
+//! sample statistics, percentile quantiles and a seeded random generator.
+//!
+//! - Line fit: v = c + a u minimising Σ (v_i − c − a u_i)²; se(a) = √(σ̂² / S_uu),
+//!   se(c) = √(σ̂² (1/n + ū²/S_uu)), σ̂² = RSS / (n − 2), R² = 1 − RSS / S_vv.
+//! - Sample standard deviation with the n − 1 divisor.
+//! - Quantiles: linear interpolation between order statistics (Hyndman–Fan type 7).
+//! - SplitMix64 (Steele, Lea & Flood 2014): a tiny deterministic generator; the bootstrap
+//!   seeds it from the data so that the same curve always gives the same interval.
+
+use serde::{Deserialize, Serialize};
+
+/// `x > limit` is false: x ≤ limit or x is NaN. Guards read "reject unless clearly above".
+pub fn not_above(x: f64, limit: f64) -> bool {
+    !matches!(x.partial_cmp(&limit), Some(std::cmp::Ordering::Greater))
+}
+
+/// Least-squares straight line v = intercept + slope · u.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LineFit {
+    pub slope: f64,
+    pub intercept: f64,
+    /// Standard error of the slope; `None` with fewer than 3 points.
+    pub slope_stderr: Option<f64>,
+    /// Standard error of the intercept; `None` with fewer than 3 points.
+    pub intercept_stderr: Option<f64>,
+    /// Coefficient of determination; `None` when all v are equal.
+    pub r2: Option<f64>,
+    pub n: usize,
+}
+
+/// Fits a straight line; `None` with fewer than 2 points or when all u are equal.
+/// Inputs are assumed finite (callers filter).
+pub fn fit_line(u: &[f64], v: &[f64]) -> Option<LineFit> {
+    let n = u.len().min(v.len());
+    if n < 2 {
+        return None;
+    }
+    let nf = n as f64;
+    let u_mean = u[..n].iter().sum::<f64>() / nf;
+    let v_mean = v[..n].iter().sum::<f64>() / nf;
+    let (mut suu, mut suv, mut svv) = (0.0, 0.0, 0.0);
+    for i in 0..n {
+        let (du, dv) = (u[i] - u_mean, v[i] - v_mean);
+        suu += du * du;
+        suv += du * dv;
+        svv += dv * dv;
+    }
+    let scale = u[..n]
+        .iter()
+        .fold(0.0f64, |m, x| m.max(x.abs()))
+        .max(1e-300);
+    if not_above(suu, 1e-24 * scale * scale * nf) {
+        return None;
+    }
+    let slope = suv / suu;
+    let intercept = v_mean - slope * u_mean;
+    let rss: f64 = (0..n)
+        .map(|i| {
+            let r = v[i] - intercept - slope * u[i];
+            r * r
+        })
+        .sum();
+    let (slope_stderr, intercept_stderr) = if n > 2 {
+        let s2 = rss / (nf - 2.0);
+        (
+            Some((s2 / suu).max(0.0).sqrt()),
+            Some((s2 * (1.0 / nf + u_mean * u_mean / suu)).max(0.0).sqrt()),
+        )
+    } else {
+        (None, None)
+    };
+    Some(LineFit {
+        slope,
+        intercept,
+        slope_stderr,
+        intercept_stderr,
+        r2: r_squared(rss, svv),
+        n,
+    })
+}
+
+/// R² = 1 − RSS/TSS, `None` when the total sum of squares vanishes.
+pub fn r_squared(rss: f64, tss: f64) -> Option<f64> {
+    if tss > 0.0 && tss.is_finite() && rss.is_finite() {
+        Some(1.0 - rss / tss)
+    } else {
+        None
+    }
+}
+
+/// Mean, sample standard deviation (n − 1) and count of a set of values.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// `None` for no values.
+    pub mean: Option<f64>,
+    /// `None` for fewer than two values.
+    pub std: Option<f64>,
+    pub count: usize,
+}
+
+impl Summary {
+    /// Summarises the finite values among `values` (others are ignored).
+    pub fn of(values: impl IntoIterator<Item = f64>) -> Summary {
+        let v: Vec<f64> = values.into_iter().filter(|x| x.is_finite()).collect();
+        let n = v.len();
+        if n == 0 {
+            return Summary::default();
+        }
+        let mean = v.iter().sum::<f64>() / n as f64;
+        let std = if n > 1 {
+            let ss: f64 = v.iter().map(|x| (x - mean) * (x - mean)).sum();
+            Some((ss / (n as f64 - 1.0)).sqrt())
+        } else {
+            None
+        };
+        Summary {
+            mean: Some(mean),
+            std,
+            count: n,
+        }
+    }
+}
+
+/// The q-quantile (0 ≤ q ≤ 1) of already sorted values, type 7; `None` when empty.
+pub fn quantile_sorted(sorted: &[f64], q: f64) -> Option<f64> {
+    let n = sorted.len();
+    if n == 0 || !q.is_finite() {
+        return None;
+    }
+    let h = (n as f64 - 1.0) * q.clamp(0.0, 1.0);
+    let lo = h.floor() as usize;
+    let hi = (lo + 1).min(n - 1);
+    let frac = h - lo as f64;
+    Some(sorted[lo] + frac * (sorted[hi] - sorted[lo]))
+}
+
+/// SplitMix64: one 64-bit state, full period, good enough for resampling indices.
+#[derive(Clone, Debug)]
+pub struct SplitMix64 {
+    state: u64,
+}
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> Self {
+        SplitMix64 { state: seed }
+    }
+
+    pub fn next_u64(&mut self) -> u64 {
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        mix64(self.state)
+    }
+
+    /// Uniform in [0, 1) with 53 random bits.
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    /// Uniform integer in [0, n); 0 when n = 0. The modulo bias (< n / 2⁶⁴) is negligible.
+    pub fn below(&mut self, n: usize) -> usize {
+        if n == 0 {
+            0
+        } else {
+            (self.next_u64() % n as u64) as usize
+        }
+    }
+
+    /// Standard normal deviate (Box–Muller), for synthetic test data.
+    pub fn normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.next_f64(); // (0, 1]
+        let u2 = self.next_f64();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+}
+
+/// The SplitMix64 output function (a bijective 64-bit mixer).
+pub fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// A seed that depends on every bit of the values (order included).
+pub fn seed_from_values(tag: u64, values: impl IntoIterator<Item = f64>) -> u64 {
+    let mut h = mix64(tag ^ 0x6A09_E667_F3BC_C909);
+    for x in values {
+        h = mix64(h ^ x.to_bits());
+    }
+    h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn line_fit_recovers_an_exact_line_and_its_r2() {
+        let u: Vec<f64> = (0..10).map(|i| i as f64 * 0.3).collect();
+        let v: Vec<f64> = u.iter().map(|x| 2.5 - 1.25 * x).collect();
+        let f = fit_line(&u, &v).unwrap();
+        assert!((f.slope + 1.25).abs() < 1e-12);
+        assert!((f.intercept - 2.5).abs() < 1e-12);
+        assert!(f.slope_stderr.unwrap() < 1e-12);
+        assert!((f.r2.unwrap() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn line_fit_refuses_degenerate_input() {
+        assert!(fit_line(&[1.0], &[2.0]).is_none());
+        assert!(fit_line(&[1.0, 1.0, 1.0], &[2.0, 3.0, 4.0]).is_none());
+        assert!(fit_line(&[], &[]).is_none());
+    }
+
+    #[test]
+    fn line_fit_stderr_matches_the_textbook_formula() {
+        // S_uu = 5, S_uv = 5: slope 1, intercept 0, residuals 1, −1, −1, 1, RSS = 4,
+        // σ̂² = 2, se(slope) = √(2/5).
+        let u = [0.0, 1.0, 2.0, 3.0];
+        let v = [1.0, 0.0, 1.0, 4.0];
+        let f = fit_line(&u, &v).unwrap();
+        assert!((f.slope - 1.0).abs() < 1e-12);
+        assert!((f.slope_stderr.unwrap() - 0.4f64.sqrt()).abs() < 1e-12);
+        let rss: f64 = (0..4)
+            .map(|i| (v[i] - f.intercept - f.slope * u[i]).powi(2))
+            .sum();
+        let se = (rss / 2.0 / 5.0).sqrt();
+        assert!((f.slope_stderr.unwrap() - se).abs() < 1e-12);
+    }
+
+    #[test]
+    fn summary_uses_the_sample_standard_deviation() {
+        let s = Summary::of([1.0, 2.0, 3.0, 4.0, f64::NAN]);
+        assert_eq!(s.count, 4);
+        assert!((s.mean.unwrap() - 2.5).abs() < 1e-15);
+        assert!((s.std.unwrap() - (5.0f64 / 3.0).sqrt()).abs() < 1e-15);
+        assert_eq!(Summary::of([]).mean, None);
+        assert_eq!(Summary::of([1.0]).std, None);
+    }
+
+    #[test]
+    fn quantiles_interpolate() {
+        let v = [0.0, 1.0, 2.0, 3.0, 4.0];
+        assert_eq!(quantile_sorted(&v, 0.5), Some(2.0));
+        assert_eq!(quantile_sorted(&v, 0.125), Some(0.5));
+        assert_eq!(quantile_sorted(&v, 1.0), Some(4.0));
+        assert_eq!(quantile_sorted(&[], 0.5), None);
+    }
+
+    #[test]
+    fn splitmix_is_deterministic_and_roughly_uniform() {
+        let mut a = SplitMix64::new(42);
+        let mut b = SplitMix64::new(42);
+        let xs: Vec<u64> = (0..5).map(|_| a.next_u64()).collect();
+        let ys: Vec<u64> = (0..5).map(|_| b.next_u64()).collect();
+        assert_eq!(xs, ys);
+        let mut r = SplitMix64::new(7);
+        let mean = (0..20_000).map(|_| r.next_f64()).sum::<f64>() / 20_000.0;
+        assert!((mean - 0.5).abs() < 0.01, "{mean}");
+        let var = (0..20_000).map(|_| r.normal().powi(2)).sum::<f64>() / 20_000.0;
+        assert!((var - 1.0).abs() < 0.05, "{var}");
+        assert_ne!(
+            seed_from_values(0, [1.0, 2.0]),
+            seed_from_values(0, [2.0, 1.0])
+        );
+    }
+}

@@ -1,0 +1,1050 @@
+//! Tables over many runs (DESIGN.md §3 "K(μ) table"):
+//!
+//! - Runs are grouped into series that differ only in the swept field and `bed.seed`
+//!   (replicate packings); per value of the field each series reports mean, sample standard
+//!   deviation and count of k, k_bulk, K = lg k, K_bulk = lg k_bulk, h0/R̃ and h0/d.
+//! - K(μ): the field is `material.friction_pp`, and on each branch of the paper's Eq. 10,
+//!
+//!     K = lg(a + b μ)   (μ < 0.5: a = 3.3, b = 41.0;  μ ≥ 0.5: a = 22.3, b = 3.2),
+//!
+//!   k = a + b μ is fitted by least squares on the individual runs' k (so a μ with more
+//!   seeds weighs more), with the standard errors of a and b, on the material basis (ρ) and
+//!   on the bulk basis (ρ_bulk = φ ρ, the paper's likely convention), each labelled.
+//!
+//! Tables are built from linear-model fits only (`slope` = k); runs fitted with another model
+//! are skipped and counted. Renderers: markdown, CSV (units in the headers), JSON.
+
+use super::fit::{CurveFit, FitModel};
+use super::stats::{fit_line, Summary};
+use super::{lg, AnalysisError};
+use crate::spec::RunSpec;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+/// The grain–grain friction field of the run spec.
+pub const FRICTION_FIELD: &str = "material.friction_pp";
+/// The packing seed: replicates, never a grouping key.
+pub const SEED_FIELD: &str = "bed.seed";
+/// Eq. 10 branch boundary in μ.
+pub const BRANCH_MU: f64 = 0.5;
+/// The paper's Eq. 10 (a, b) for μ < 0.5.
+pub const PAPER_EQ10_LOW: (f64, f64) = (3.3, 41.0);
+/// The paper's Eq. 10 (a, b) for μ ≥ 0.5.
+pub const PAPER_EQ10_HIGH: (f64, f64) = (22.3, 3.2);
+
+/// One run as the tables see it: its parameters as a flat map of dotted field → value
+/// (e.g. `"material.friction_pp": 0.3`) and its fit (`None` when the fit failed).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    pub params: BTreeMap<String, Value>,
+    pub fit: Option<CurveFit>,
+}
+
+/// Flattens nested JSON objects into dotted keys; arrays and scalars are leaves.
+pub fn flatten_params(value: &Value) -> BTreeMap<String, Value> {
+    fn walk(prefix: &str, v: &Value, out: &mut BTreeMap<String, Value>) {
+        match v {
+            Value::Object(map) => {
+                for (k, child) in map {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    walk(&key, child, out);
+                }
+            }
+            leaf => {
+                out.insert(prefix.to_string(), leaf.clone());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk("", value, &mut out);
+    out
+}
+
+impl RunSummary {
+    pub fn new(params: BTreeMap<String, Value>, fit: Option<CurveFit>) -> Self {
+        RunSummary { params, fit }
+    }
+
+    /// The spec's wire form (every default filled) flattened to dotted fields.
+    pub fn from_spec(spec: &RunSpec, fit: Option<CurveFit>) -> Result<Self, AnalysisError> {
+        let v = serde_json::to_value(spec.raw())
+            .map_err(|e| AnalysisError::Serialise(e.to_string()))?;
+        Ok(RunSummary::new(flatten_params(&v), fit))
+    }
+
+    /// μ_pp of the run, when present and numeric.
+    pub fn friction_pp(&self) -> Option<f64> {
+        self.params.get(FRICTION_FIELD).and_then(Value::as_f64)
+    }
+
+    /// The packing seed, when present.
+    pub fn seed(&self) -> Option<u64> {
+        self.params.get(SEED_FIELD).and_then(Value::as_u64)
+    }
+}
+
+/// Statistics of one group of runs (same series, same field value). Dimensionless.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GroupStats {
+    pub n_runs: usize,
+    /// Runs with a (linear) fit.
+    pub n_fitted: usize,
+    /// Seeds of the group's runs, ascending.
+    pub seeds: Vec<u64>,
+    /// Second slope k, material basis.
+    pub k: Summary,
+    /// k_bulk = k/φ.
+    pub k_bulk: Summary,
+    /// K = lg k.
+    pub k_lg: Summary,
+    /// K_bulk = lg k_bulk.
+    pub k_lg_bulk: Summary,
+    pub h0_over_r: Summary,
+    pub h0_over_d: Summary,
+}
+
+impl GroupStats {
+    fn of(runs: &[&RunSummary]) -> Self {
+        let fits: Vec<&CurveFit> = runs.iter().filter_map(|r| r.fit.as_ref()).collect();
+        let mut seeds: Vec<u64> = runs.iter().filter_map(|r| r.seed()).collect();
+        seeds.sort_unstable();
+        GroupStats {
+            n_runs: runs.len(),
+            n_fitted: fits.len(),
+            seeds,
+            k: Summary::of(fits.iter().map(|f| f.slope)),
+            k_bulk: Summary::of(fits.iter().filter_map(|f| f.slope_bulk)),
+            k_lg: Summary::of(fits.iter().filter_map(|f| f.k_lg)),
+            k_lg_bulk: Summary::of(fits.iter().filter_map(|f| f.k_lg_bulk)),
+            h0_over_r: Summary::of(fits.iter().map(|f| f.h0_over_r)),
+            h0_over_d: Summary::of(fits.iter().map(|f| f.h0_over_d)),
+        }
+    }
+}
+
+/// One value of the swept field within a series.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FieldRow {
+    pub value: Value,
+    #[serde(flatten)]
+    pub stats: GroupStats,
+}
+
+/// Runs that share every parameter except the swept field and the seed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FieldSeries {
+    /// The parameters that tell this series from the others ("all" for a single series).
+    pub label: String,
+    /// Every shared parameter.
+    pub params: BTreeMap<String, Value>,
+    pub rows: Vec<FieldRow>,
+}
+
+/// K and h0 against one swept field.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FieldTable {
+    pub field: String,
+    pub series: Vec<FieldSeries>,
+    pub n_runs: usize,
+    pub n_skipped: usize,
+    /// Why runs were skipped ("run 3: …").
+    pub skipped: Vec<String>,
+}
+
+/// Which density the normalisation used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Basis {
+    /// ρ, the grains' material density.
+    Material,
+    /// ρ_bulk = φ ρ.
+    Bulk,
+}
+
+impl Basis {
+    pub fn label(self) -> &'static str {
+        match self {
+            Basis::Material => "material (ρ)",
+            Basis::Bulk => "bulk (ρ_bulk = φρ)",
+        }
+    }
+}
+
+/// The two branches of Eq. 10.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Branch {
+    /// μ < 0.5.
+    Low,
+    /// μ ≥ 0.5.
+    High,
+}
+
+impl Branch {
+    pub fn of(mu: f64) -> Branch {
+        if mu < BRANCH_MU {
+            Branch::Low
+        } else {
+            Branch::High
+        }
+    }
+
+    pub fn label(self) -> &'static str {
+        match self {
+            Branch::Low => "μ < 0.5",
+            Branch::High => "μ ≥ 0.5",
+        }
+    }
+
+    /// The paper's (a, b) on this branch.
+    pub fn paper(self) -> (f64, f64) {
+        match self {
+            Branch::Low => PAPER_EQ10_LOW,
+            Branch::High => PAPER_EQ10_HIGH,
+        }
+    }
+}
+
+/// The paper's k(μ) = a + b μ (Eq. 10, branch by μ).
+pub fn paper_k(mu: f64) -> f64 {
+    let (a, b) = Branch::of(mu).paper();
+    a + b * mu
+}
+
+/// The paper's K(μ) = lg(a + b μ).
+pub fn paper_k_lg(mu: f64) -> f64 {
+    lg(paper_k(mu))
+}
+
+/// One branch of Eq. 10 fitted on one basis: k = a + b μ.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Eq10Fit {
+    pub basis: Basis,
+    pub branch: Branch,
+    /// "μ < 0.5" or "μ ≥ 0.5".
+    pub range: String,
+    /// Fitted runs on the branch (points of the least squares).
+    pub n_runs: usize,
+    /// Distinct μ among them.
+    pub n_mu: usize,
+    pub a: Option<f64>,
+    pub a_stderr: Option<f64>,
+    pub b: Option<f64>,
+    pub b_stderr: Option<f64>,
+    /// R² of k on μ.
+    pub r2: Option<f64>,
+    pub paper_a: f64,
+    pub paper_b: f64,
+    /// Why a, b are missing.
+    pub reason: Option<String>,
+}
+
+impl Eq10Fit {
+    /// Fitted k at μ, when fitted.
+    pub fn k(&self, mu: f64) -> Option<f64> {
+        Some(self.a? + self.b? * mu)
+    }
+
+    /// Fitted K = lg k at μ, when fitted and k > 0.
+    pub fn k_lg(&self, mu: f64) -> Option<f64> {
+        self.k(mu).filter(|k| *k > 0.0).map(lg)
+    }
+}
+
+/// One μ of a K(μ) series.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct KMuRow {
+    pub mu: f64,
+    #[serde(flatten)]
+    pub stats: GroupStats,
+    /// The paper's Eq. 10 K at this μ.
+    pub k_lg_paper: f64,
+    /// This series' Eq. 10 fit at this μ, material basis.
+    pub k_lg_fit: Option<f64>,
+    /// This series' Eq. 10 fit at this μ, bulk basis.
+    pub k_lg_bulk_fit: Option<f64>,
+}
+
+/// K(μ) of one series, with its Eq. 10 fits (material low, material high, bulk low,
+/// bulk high).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct KMuSeries {
+    pub label: String,
+    pub params: BTreeMap<String, Value>,
+    pub rows: Vec<KMuRow>,
+    pub eq10: Vec<Eq10Fit>,
+}
+
+impl KMuSeries {
+    /// The Eq. 10 fit of one basis and branch.
+    pub fn eq10_fit(&self, basis: Basis, branch: Branch) -> Option<&Eq10Fit> {
+        self.eq10
+            .iter()
+            .find(|f| f.basis == basis && f.branch == branch)
+    }
+}
+
+/// The K(μ) table of DESIGN.md §3.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct KMuTable {
+    pub series: Vec<KMuSeries>,
+    pub n_runs: usize,
+    pub n_skipped: usize,
+    pub skipped: Vec<String>,
+}
+
+/// Ordering of field values: numbers numerically, then everything else by its JSON text.
+fn value_order(a: &Value, b: &Value) -> std::cmp::Ordering {
+    match (a.as_f64(), b.as_f64()) {
+        (Some(x), Some(y)) => x.total_cmp(&y),
+        (Some(_), None) => std::cmp::Ordering::Less,
+        (None, Some(_)) => std::cmp::Ordering::Greater,
+        (None, None) => a.to_string().cmp(&b.to_string()),
+    }
+}
+
+/// A value as a table cell: strings without quotes.
+fn cell(v: &Value) -> String {
+    match v {
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// A series' shared parameters and its runs by field value (grouping in progress).
+type SeriesRuns<'a> = (BTreeMap<String, Value>, Vec<(Value, Vec<&'a RunSummary>)>);
+
+struct Group<'a> {
+    params: BTreeMap<String, Value>,
+    /// (field value, runs), sorted by value.
+    rows: Vec<(Value, Vec<&'a RunSummary>)>,
+    label: String,
+}
+
+/// Groups runs into series (all params but `field` and the seed) and rows (`field` value).
+fn group<'a>(runs: &'a [RunSummary], field: &str) -> (Vec<Group<'a>>, Vec<String>) {
+    let mut skipped = Vec::new();
+    let mut series: BTreeMap<String, SeriesRuns> = BTreeMap::new();
+    for (i, run) in runs.iter().enumerate() {
+        let Some(value) = run.params.get(field) else {
+            skipped.push(format!("run {i}: no field `{field}`"));
+            continue;
+        };
+        if let Some(fit) = &run.fit {
+            if fit.model != FitModel::Linear {
+                skipped.push(format!(
+                    "run {i}: fitted with the {} model (tables use linear fits)",
+                    fit.model
+                ));
+                continue;
+            }
+        }
+        let params: BTreeMap<String, Value> = run
+            .params
+            .iter()
+            .filter(|(k, _)| k.as_str() != field && k.as_str() != SEED_FIELD)
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        let key = serde_json::to_string(&params).unwrap_or_default();
+        let entry = series.entry(key).or_insert_with(|| (params, Vec::new()));
+        match entry.1.iter_mut().find(|(v, _)| v == value) {
+            Some((_, list)) => list.push(run),
+            None => entry.1.push((value.clone(), vec![run])),
+        }
+    }
+    let mut groups: Vec<Group> = series
+        .into_values()
+        .map(|(params, mut rows)| {
+            rows.sort_by(|a, b| value_order(&a.0, &b.0));
+            Group {
+                params,
+                rows,
+                label: String::new(),
+            }
+        })
+        .collect();
+    // Label each series by the parameters that vary between series.
+    let keys: std::collections::BTreeSet<&String> =
+        groups.iter().flat_map(|g| g.params.keys()).collect();
+    let varying: Vec<String> = keys
+        .into_iter()
+        .filter(|k| {
+            let first = groups.first().and_then(|g| g.params.get(*k));
+            groups.iter().any(|g| g.params.get(*k) != first)
+        })
+        .cloned()
+        .collect();
+    for g in groups.iter_mut() {
+        g.label = if varying.is_empty() {
+            "all".to_string()
+        } else {
+            varying
+                .iter()
+                .map(|k| format!("{k}={}", g.params.get(k).map_or("-".into(), cell)))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+    }
+    (groups, skipped)
+}
+
+/// K and h0 against any swept field (R̃, ρ, shape, …), per series.
+pub fn field_table(runs: &[RunSummary], field: &str) -> FieldTable {
+    let (groups, skipped) = group(runs, field);
+    FieldTable {
+        field: field.to_string(),
+        series: groups
+            .into_iter()
+            .map(|g| FieldSeries {
+                label: g.label,
+                params: g.params,
+                rows: g
+                    .rows
+                    .into_iter()
+                    .map(|(value, runs)| FieldRow {
+                        value,
+                        stats: GroupStats::of(&runs),
+                    })
+                    .collect(),
+            })
+            .collect(),
+        n_runs: runs.len(),
+        n_skipped: skipped.len(),
+        skipped,
+    }
+}
+
+/// Least squares of k = a + b μ over the (μ, k) points of one branch.
+fn fit_eq10(basis: Basis, branch: Branch, points: &[(f64, f64)]) -> Eq10Fit {
+    let (paper_a, paper_b) = branch.paper();
+    let mut mus: Vec<f64> = points.iter().map(|p| p.0).collect();
+    mus.sort_by(f64::total_cmp);
+    mus.dedup();
+    let mut out = Eq10Fit {
+        basis,
+        branch,
+        range: branch.label().to_string(),
+        n_runs: points.len(),
+        n_mu: mus.len(),
+        a: None,
+        a_stderr: None,
+        b: None,
+        b_stderr: None,
+        r2: None,
+        paper_a,
+        paper_b,
+        reason: None,
+    };
+    if mus.len() < 2 {
+        out.reason = Some(format!(
+            "needs fitted runs at 2 or more values of μ on the branch, has {}",
+            mus.len()
+        ));
+        return out;
+    }
+    let u: Vec<f64> = points.iter().map(|p| p.0).collect();
+    let v: Vec<f64> = points.iter().map(|p| p.1).collect();
+    match fit_line(&u, &v) {
+        Some(line) => {
+            out.a = Some(line.intercept);
+            out.a_stderr = line.intercept_stderr;
+            out.b = Some(line.slope);
+            out.b_stderr = line.slope_stderr;
+            out.r2 = line.r2;
+            if line.slope_stderr.is_none() {
+                out.reason = Some("standard errors need 3 or more runs".into());
+            }
+        }
+        None => out.reason = Some("the μ values are degenerate".into()),
+    }
+    out
+}
+
+/// The K(μ) table: `field_table` over `material.friction_pp` plus Eq. 10 per branch and
+/// basis. Rows whose μ is not a number are skipped.
+pub fn k_mu_table(runs: &[RunSummary]) -> KMuTable {
+    let (groups, mut skipped) = group(runs, FRICTION_FIELD);
+    let mut series = Vec::new();
+    for g in groups {
+        let mut points: BTreeMap<(u8, u8), Vec<(f64, f64)>> = BTreeMap::new();
+        let mut rows = Vec::new();
+        for (value, group_runs) in &g.rows {
+            let Some(mu) = value.as_f64() else {
+                skipped.push(format!(
+                    "{} runs: `{FRICTION_FIELD}` = {value} is not a number",
+                    group_runs.len()
+                ));
+                continue;
+            };
+            let branch = Branch::of(mu) as u8;
+            for fit in group_runs.iter().filter_map(|r| r.fit.as_ref()) {
+                points
+                    .entry((Basis::Material as u8, branch))
+                    .or_default()
+                    .push((mu, fit.slope));
+                if let Some(kb) = fit.slope_bulk {
+                    points
+                        .entry((Basis::Bulk as u8, branch))
+                        .or_default()
+                        .push((mu, kb));
+                }
+            }
+            rows.push((mu, GroupStats::of(group_runs)));
+        }
+        let mut eq10 = Vec::new();
+        for basis in [Basis::Material, Basis::Bulk] {
+            for branch in [Branch::Low, Branch::High] {
+                let pts = points
+                    .get(&(basis as u8, branch as u8))
+                    .map_or(&[][..], Vec::as_slice);
+                eq10.push(fit_eq10(basis, branch, pts));
+            }
+        }
+        let fit_at = |basis: Basis, mu: f64| {
+            eq10.iter()
+                .find(|f| f.basis == basis && f.branch == Branch::of(mu))
+                .and_then(|f| f.k_lg(mu))
+        };
+        let rows = rows
+            .into_iter()
+            .map(|(mu, stats)| KMuRow {
+                mu,
+                stats,
+                k_lg_paper: paper_k_lg(mu),
+                k_lg_fit: fit_at(Basis::Material, mu),
+                k_lg_bulk_fit: fit_at(Basis::Bulk, mu),
+            })
+            .collect();
+        series.push(KMuSeries {
+            label: g.label,
+            params: g.params,
+            rows,
+            eq10,
+        });
+    }
+    KMuTable {
+        series,
+        n_runs: runs.len(),
+        n_skipped: skipped.len(),
+        skipped,
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Renderers
+// ---------------------------------------------------------------------------------------
+
+/// Unit of a run-spec field, for CSV headers ("1" for dimensionless, "" for text/ids).
+pub fn field_unit(field: &str) -> &'static str {
+    match field {
+        "bed.width" | "bed.length" | "bed.height" | "bed.d_min" | "bed.d_max" => "m",
+        "intruder.radius" | "intruder.height" | "solver.sample_travel" | "solver.skin" => "m",
+        "intruder.velocity" => "m/s",
+        "material.density" => "kg/m^3",
+        "material.youngs_modulus" => "Pa",
+        "material.poisson_ratio"
+        | "material.restitution"
+        | "material.friction_pp"
+        | "material.friction_pw"
+        | "intruder.friction"
+        | "intruder.aspect"
+        | "solver.time_step_factor" => "1",
+        _ => "",
+    }
+}
+
+fn header_with_unit(name: &str, unit: &str) -> String {
+    if unit.is_empty() {
+        name.to_string()
+    } else {
+        format!("{name} [{unit}]")
+    }
+}
+
+fn num(x: Option<f64>) -> String {
+    x.map_or_else(String::new, |v| format!("{v}"))
+}
+
+fn pm(s: &Summary, digits: usize) -> String {
+    match (s.mean, s.std) {
+        (Some(m), Some(sd)) => format!("{m:.digits$} ± {sd:.digits$}"),
+        (Some(m), None) => format!("{m:.digits$}"),
+        _ => "—".to_string(),
+    }
+}
+
+fn pm_opt(x: Option<f64>, se: Option<f64>, digits: usize) -> String {
+    match (x, se) {
+        (Some(v), Some(e)) => format!("{v:.digits$} ± {e:.digits$}"),
+        (Some(v), None) => format!("{v:.digits$}"),
+        _ => "—".to_string(),
+    }
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+fn csv_line(fields: &[String]) -> String {
+    let mut line = fields
+        .iter()
+        .map(|f| csv_field(f))
+        .collect::<Vec<_>>()
+        .join(",");
+    line.push('\n');
+    line
+}
+
+const STATS_CSV_HEADERS: [&str; 14] = [
+    "k_mean [1]",
+    "k_std [1]",
+    "k_bulk_mean [1]",
+    "k_bulk_std [1]",
+    "K_mean [1]",
+    "K_std [1]",
+    "K_bulk_mean [1]",
+    "K_bulk_std [1]",
+    "h0_over_r_mean [1]",
+    "h0_over_r_std [1]",
+    "h0_over_d_mean [1]",
+    "h0_over_d_std [1]",
+    "n_runs",
+    "n_fitted",
+];
+
+fn stats_csv(s: &GroupStats) -> Vec<String> {
+    let mut v = Vec::new();
+    for summary in [
+        &s.k,
+        &s.k_bulk,
+        &s.k_lg,
+        &s.k_lg_bulk,
+        &s.h0_over_r,
+        &s.h0_over_d,
+    ] {
+        v.push(num(summary.mean));
+        v.push(num(summary.std));
+    }
+    v.push(s.n_runs.to_string());
+    v.push(s.n_fitted.to_string());
+    v
+}
+
+const STATS_MD_HEADER: &str = "| runs | fitted | k | k_bulk | K = lg k | K_bulk | h0/R̃ | h0/d |";
+
+fn stats_md(s: &GroupStats) -> String {
+    format!(
+        "| {} | {} | {} | {} | {} | {} | {} | {} |",
+        s.n_runs,
+        s.n_fitted,
+        pm(&s.k, 2),
+        pm(&s.k_bulk, 2),
+        pm(&s.k_lg, 3),
+        pm(&s.k_lg_bulk, 3),
+        pm(&s.h0_over_r, 3),
+        pm(&s.h0_over_d, 2),
+    )
+}
+
+fn to_json_string<T: Serialize>(value: &T) -> Result<String, AnalysisError> {
+    serde_json::to_string_pretty(value).map_err(|e| AnalysisError::Serialise(e.to_string()))
+}
+
+impl FieldTable {
+    /// A markdown report: one table per series, mean ± sample std.
+    pub fn to_markdown(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(s, "# K and h0 against `{}`\n", self.field);
+        let _ = writeln!(
+            s,
+            "{} runs, {} skipped. Values are mean ± sample standard deviation over seeds; \
+             k, K on the material basis (ρ), k_bulk, K_bulk on the bulk basis (φρ).\n",
+            self.n_runs, self.n_skipped
+        );
+        for series in &self.series {
+            let _ = writeln!(s, "## Series: {}\n", series.label);
+            let _ = writeln!(s, "| {} {STATS_MD_HEADER}", self.field);
+            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+            for row in &series.rows {
+                let _ = writeln!(s, "| {} {}", cell(&row.value), stats_md(&row.stats));
+            }
+            s.push('\n');
+        }
+        for reason in &self.skipped {
+            let _ = writeln!(s, "- skipped: {reason}");
+        }
+        s
+    }
+
+    /// CSV, one line per (series, value); units in the headers.
+    pub fn to_csv(&self) -> String {
+        let mut header = vec![
+            "series".to_string(),
+            header_with_unit(&self.field, field_unit(&self.field)),
+        ];
+        header.extend(STATS_CSV_HEADERS.iter().map(|h| h.to_string()));
+        let mut out = csv_line(&header);
+        for series in &self.series {
+            for row in &series.rows {
+                let mut fields = vec![series.label.clone(), cell(&row.value)];
+                fields.extend(stats_csv(&row.stats));
+                out.push_str(&csv_line(&fields));
+            }
+        }
+        out
+    }
+
+    pub fn to_json(&self) -> Result<String, AnalysisError> {
+        to_json_string(self)
+    }
+}
+
+impl KMuTable {
+    /// A markdown report: per series the K(μ) rows and the Eq. 10 fits beside the paper's.
+    pub fn to_markdown(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(s, "# K(μ) table\n");
+        let _ = writeln!(
+            s,
+            "{} runs, {} skipped. Values are mean ± sample standard deviation over seeds; \
+             k, K on the material basis (ρ), k_bulk, K_bulk on the bulk basis (ρ_bulk = φρ). \
+             Paper: Eq. 10, K = lg(a + b μ).\n",
+            self.n_runs, self.n_skipped
+        );
+        for series in &self.series {
+            let _ = writeln!(s, "## Series: {}\n", series.label);
+            let _ = writeln!(
+                s,
+                "| μ_pp {STATS_MD_HEADER} K paper | K fit (material) | K fit (bulk) |"
+            );
+            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+            for row in &series.rows {
+                let _ = writeln!(
+                    s,
+                    "| {} {} {:.3} | {} | {} |",
+                    row.mu,
+                    stats_md(&row.stats),
+                    row.k_lg_paper,
+                    row.k_lg_fit.map_or("—".into(), |v| format!("{v:.3}")),
+                    row.k_lg_bulk_fit.map_or("—".into(), |v| format!("{v:.3}")),
+                );
+            }
+            let _ = writeln!(
+                s,
+                "\nEq. 10, k = a + b μ by least squares on k (± standard error):\n"
+            );
+            let _ = writeln!(
+                s,
+                "| basis | branch | runs | μ values | a | b | R² | paper a | paper b |"
+            );
+            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+            for f in &series.eq10 {
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                    f.basis.label(),
+                    f.range,
+                    f.n_runs,
+                    f.n_mu,
+                    pm_opt(f.a, f.a_stderr, 2),
+                    pm_opt(f.b, f.b_stderr, 2),
+                    f.r2.map_or("—".into(), |v| format!("{v:.3}")),
+                    f.paper_a,
+                    f.paper_b,
+                );
+            }
+            s.push('\n');
+        }
+        for reason in &self.skipped {
+            let _ = writeln!(s, "- skipped: {reason}");
+        }
+        s
+    }
+
+    /// CSV of the rows, one line per (series, μ); units in the headers.
+    pub fn to_csv(&self) -> String {
+        let mut header = vec!["series".to_string(), "mu_pp [1]".to_string()];
+        header.extend(STATS_CSV_HEADERS.iter().map(|h| h.to_string()));
+        header.extend(
+            ["K_paper [1]", "K_fit_material [1]", "K_fit_bulk [1]"]
+                .iter()
+                .map(|h| h.to_string()),
+        );
+        let mut out = csv_line(&header);
+        for series in &self.series {
+            for row in &series.rows {
+                let mut fields = vec![series.label.clone(), format!("{}", row.mu)];
+                fields.extend(stats_csv(&row.stats));
+                fields.push(format!("{}", row.k_lg_paper));
+                fields.push(num(row.k_lg_fit));
+                fields.push(num(row.k_lg_bulk_fit));
+                out.push_str(&csv_line(&fields));
+            }
+        }
+        out
+    }
+
+    /// CSV of the Eq. 10 fits, one line per (series, basis, branch).
+    pub fn eq10_csv(&self) -> String {
+        let header: Vec<String> = [
+            "series",
+            "basis",
+            "branch",
+            "n_runs",
+            "n_mu",
+            "a [1]",
+            "a_stderr [1]",
+            "b [1]",
+            "b_stderr [1]",
+            "r2 [1]",
+            "paper_a [1]",
+            "paper_b [1]",
+        ]
+        .iter()
+        .map(|h| h.to_string())
+        .collect();
+        let mut out = csv_line(&header);
+        for series in &self.series {
+            for f in &series.eq10 {
+                let fields = vec![
+                    series.label.clone(),
+                    f.basis.label().to_string(),
+                    f.range.clone(),
+                    f.n_runs.to_string(),
+                    f.n_mu.to_string(),
+                    num(f.a),
+                    num(f.a_stderr),
+                    num(f.b),
+                    num(f.b_stderr),
+                    num(f.r2),
+                    format!("{}", f.paper_a),
+                    format!("{}", f.paper_b),
+                ];
+                out.push_str(&csv_line(&fields));
+            }
+        }
+        out
+    }
+
+    pub fn to_json(&self) -> Result<String, AnalysisError> {
+        to_json_string(self)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::fit::tests::Synthetic;
+    use crate::analysis::fit::{fit_curve, FitOptions};
+    use crate::analysis::normalise::Normalisation;
+
+    const PHI: f64 = 0.6;
+
+    /// A run of the friction sweep whose bulk-basis slope follows the paper's Eq. 10 exactly
+    /// (k_bulk = a + b μ, so the material k = φ (a + b μ)), fitted from a synthetic curve.
+    fn eq10_run(mu: f64, seed: u64, sigma: f64, radius: f64) -> RunSummary {
+        let spec = RunSpec::from_toml(&format!(
+            "[bed]\nseed = {seed}\n[material]\nfriction_pp = {mu}\n[intruder]\nradius = {radius}\n"
+        ))
+        .unwrap();
+        let norm = Normalisation::from_spec(&spec, Some(PHI)).unwrap();
+        let syn = Synthetic {
+            x0: 0.4,
+            k1: 2.0,
+            k: PHI * paper_k(mu),
+            f_start: 0.3,
+            sigma,
+            ar1: 0.0,
+            seed: seed * 1000 + (mu * 100.0) as u64,
+        };
+        let fit = fit_curve(&syn.curve(&norm), &norm, &FitOptions::default()).unwrap();
+        RunSummary::from_spec(&spec, Some(fit)).unwrap()
+    }
+
+    const MUS: [f64; 9] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];
+
+    #[test]
+    fn paper_eq10_is_recovered_on_the_bulk_basis() {
+        let runs: Vec<RunSummary> = MUS
+            .iter()
+            .flat_map(|&mu| [1, 2].map(|seed| eq10_run(mu, seed, 0.0, 0.02)))
+            .collect();
+        let table = k_mu_table(&runs);
+        assert_eq!(table.series.len(), 1, "seed and μ must not split series");
+        assert_eq!(table.n_skipped, 0);
+        let s = &table.series[0];
+        assert_eq!(s.label, "all");
+        assert_eq!(s.rows.len(), 9);
+        for branch in [Branch::Low, Branch::High] {
+            let (a, b) = branch.paper();
+            let bulk = s.eq10_fit(Basis::Bulk, branch).unwrap();
+            assert!((bulk.a.unwrap() - a).abs() < 1e-5, "{bulk:?}");
+            assert!((bulk.b.unwrap() - b).abs() < 1e-5, "{bulk:?}");
+            assert!(bulk.a_stderr.unwrap() < 1e-5);
+            let material = s.eq10_fit(Basis::Material, branch).unwrap();
+            assert!((material.a.unwrap() - PHI * a).abs() < 1e-5);
+            assert!((material.b.unwrap() - PHI * b).abs() < 1e-5);
+        }
+        let row = &s.rows[2];
+        assert!((row.mu - 0.3).abs() < 1e-15);
+        assert_eq!(row.stats.n_fitted, 2);
+        assert_eq!(row.stats.seeds, vec![1, 2]);
+        assert!((row.stats.k_lg_bulk.mean.unwrap() - paper_k_lg(0.3)).abs() < 1e-6);
+        assert!((row.k_lg_bulk_fit.unwrap() - paper_k_lg(0.3)).abs() < 1e-6);
+        assert!((row.stats.k_lg.mean.unwrap() - (paper_k_lg(0.3) + PHI.log10())).abs() < 1e-6);
+        // The paper's own check value: K(μ = 0.23) = 1.139 (Eq. 10 gives lg 12.73 = 1.105;
+        // the paper's 1.139 is its measured point, 0.034 off its own fit).
+        assert!((paper_k_lg(0.23) - 1.105).abs() < 0.001);
+    }
+
+    #[test]
+    fn noisy_seeds_give_a_spread_and_eq10_within_its_errors() {
+        // σ = 0.3 in F*: per-run se(k) ≈ 0.06 against k_bulk ≈ 7–25, so a and b come back
+        // to within a few tenths; the check is 4 standard errors of the fit.
+        let runs: Vec<RunSummary> = MUS
+            .iter()
+            .flat_map(|&mu| [1, 2, 3].map(|seed| eq10_run(mu, seed, 0.3, 0.02)))
+            .collect();
+        let table = k_mu_table(&runs);
+        let s = &table.series[0];
+        for branch in [Branch::Low, Branch::High] {
+            let (a, b) = branch.paper();
+            let f = s.eq10_fit(Basis::Bulk, branch).unwrap();
+            assert!(
+                (f.a.unwrap() - a).abs() < 4.0 * f.a_stderr.unwrap() + 1e-3,
+                "{f:?}"
+            );
+            assert!(
+                (f.b.unwrap() - b).abs() < 4.0 * f.b_stderr.unwrap() + 1e-3,
+                "{f:?}"
+            );
+        }
+        let row = &s.rows[0];
+        assert_eq!(row.stats.k.count, 3);
+        assert!(row.stats.k.std.unwrap() > 0.0);
+    }
+
+    #[test]
+    fn other_fields_split_series_and_field_tables_group_by_value() {
+        let mut runs = Vec::new();
+        for radius in [0.01, 0.02] {
+            for mu in [0.2, 0.3, 0.6, 0.7] {
+                runs.push(eq10_run(mu, 1, 0.0, radius));
+            }
+        }
+        let table = k_mu_table(&runs);
+        assert_eq!(table.series.len(), 2);
+        assert_eq!(table.series[0].label, "intruder.radius=0.01");
+        // K does not depend on R̃: each series recovers the same Eq. 10.
+        for s in &table.series {
+            let f = s.eq10_fit(Basis::Bulk, Branch::Low).unwrap();
+            assert!((f.b.unwrap() - 41.0).abs() < 1e-5);
+            assert!(
+                f.reason.is_some(),
+                "2 runs: no standard errors, and it says so"
+            );
+        }
+        // The generic form: K against R̃ at fixed μ.
+        let by_radius = field_table(&runs, "intruder.radius");
+        assert_eq!(by_radius.series.len(), 4, "one series per μ");
+        let s = by_radius
+            .series
+            .iter()
+            .find(|s| s.label == "material.friction_pp=0.3")
+            .unwrap();
+        assert_eq!(s.rows.len(), 2);
+        assert_eq!(s.rows[0].value, serde_json::json!(0.01));
+        for row in &s.rows {
+            assert!((row.stats.k_lg_bulk.mean.unwrap() - paper_k_lg(0.3)).abs() < 1e-6);
+        }
+        let csv = by_radius.to_csv();
+        assert!(
+            csv.starts_with("series,intruder.radius [m],k_mean [1]"),
+            "{csv}"
+        );
+        assert_eq!(csv.lines().count(), 1 + 8);
+        let md = by_radius.to_markdown();
+        assert!(md.contains("## Series: material.friction_pp=0.3"));
+        let json: Value = serde_json::from_str(&by_radius.to_json().unwrap()).unwrap();
+        assert_eq!(json["field"], "intruder.radius");
+    }
+
+    #[test]
+    fn renderers_label_bases_and_units() {
+        let runs: Vec<RunSummary> = MUS.iter().map(|&mu| eq10_run(mu, 1, 0.0, 0.02)).collect();
+        let table = k_mu_table(&runs);
+        let md = table.to_markdown();
+        assert!(md.contains("bulk (ρ_bulk = φρ)") && md.contains("material (ρ)"));
+        assert!(md.contains("| 41 |") && md.contains("| 22.3 |"));
+        let csv = table.to_csv();
+        let header = csv.lines().next().unwrap();
+        assert!(header.starts_with("series,mu_pp [1],k_mean [1]"));
+        assert!(header.ends_with("K_paper [1],K_fit_material [1],K_fit_bulk [1]"));
+        assert_eq!(csv.lines().count(), 10);
+        let eq = table.eq10_csv();
+        assert_eq!(eq.lines().count(), 5);
+        assert!(eq.contains("bulk (ρ_bulk = φρ),μ < 0.5"));
+        let json: Value = serde_json::from_str(&table.to_json().unwrap()).unwrap();
+        assert_eq!(json["series"][0]["eq10"][2]["basis"], "bulk");
+        assert_eq!(json["series"][0]["rows"][0]["k_lg"]["count"], 1);
+        let back: KMuTable = serde_json::from_value(json).unwrap();
+        assert_eq!(back.series[0].rows.len(), table.series[0].rows.len());
+    }
+
+    #[test]
+    fn failed_fits_missing_fields_and_other_models_are_counted_not_fatal() {
+        let mut runs: Vec<RunSummary> = [0.1, 0.2]
+            .iter()
+            .map(|&mu| eq10_run(mu, 1, 0.0, 0.02))
+            .collect();
+        let mut failed = runs[0].clone();
+        failed.fit = None;
+        failed
+            .params
+            .insert(SEED_FIELD.into(), serde_json::json!(9));
+        runs.push(failed);
+        let mut semilog = runs[1].clone();
+        if let Some(f) = semilog.fit.as_mut() {
+            f.model = FitModel::Semilog;
+        }
+        runs.push(semilog);
+        let mut no_mu = runs[1].clone();
+        no_mu.params.remove(FRICTION_FIELD);
+        runs.push(no_mu);
+        let table = k_mu_table(&runs);
+        assert_eq!(table.n_runs, 5);
+        assert_eq!(table.n_skipped, 2, "{:?}", table.skipped);
+        let row = &table.series[0].rows[0];
+        assert_eq!((row.stats.n_runs, row.stats.n_fitted), (2, 1));
+        // Nothing at all: an empty table, no panic.
+        let empty = k_mu_table(&[]);
+        assert!(empty.series.is_empty());
+        assert!(empty.to_markdown().contains("0 runs"));
+        // One μ only: Eq. 10 says why it has no numbers.
+        let one = k_mu_table(&runs[..1]);
+        let f = one.series[0]
+            .eq10_fit(Basis::Material, Branch::Low)
+            .unwrap();
+        assert!(f.a.is_none() && f.reason.is_some());
+    }
+
+    #[test]
+    fn params_flatten_to_dotted_fields() {
+        let spec = RunSpec::from_toml("[material]\nfriction_pp = 0.3\n").unwrap();
+        let r = RunSummary::from_spec(&spec, None).unwrap();
+        assert_eq!(r.friction_pp(), Some(0.3));
+        assert_eq!(r.seed(), Some(1));
+        assert_eq!(r.params["intruder.shape"], "cylinder");
+        assert!(r.params.contains_key("solver.sample_travel"));
+    }
+}

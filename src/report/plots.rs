@@ -1,0 +1,731 @@
+//! Figures, drawn with plotters:
+//!
+//! (a) [`plot_curve_fit`]: the fitted samples in the fit's coordinates — F* = F_bottom/(ρ g S R̃)
+//!     against x = h/R̃ (`linear`), lg F* against x (`semilog`), lg F* against lg x (`loglog`) —
+//!     with both fitted segments (Eq. 8) and the breakpoint h0 marked;
+//! (b) [`plot_lateral`]: F_lat-tangential and F_lat-normal (N) against h (mm) on log–log axes
+//!     with the fitted laws F = 10^C h^A (Eqs. 6–7);
+//! (c) [`plot_k_mu`]: mean K against μ_pp with ±1 standard deviation bars, each series' fitted
+//!     Eq. 10 branches K = lg(a + b μ) and the paper's Eq. 10.
+//!
+//! Each has a file form (`.svg` or `.png`, by extension) and an SVG-string form.
+
+use super::ReportError;
+use crate::analysis::fit::{fit_points, CurveFit, FitOptions, FitPoints};
+use crate::analysis::normalise::Normalisation;
+use crate::analysis::table::{paper_k_lg, Basis, Branch, KMuTable};
+use crate::curve::Curve;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::OnceLock;
+
+/// DejaVu Sans from Debian's fonts-dejavu-core (licence in `fonts/LICENSE`).
+static DEJAVU_SANS: &[u8] = include_bytes!("fonts/DejaVuSans.ttf");
+
+/// Pixel size of every figure.
+pub const FIGURE_SIZE: (u32, u32) = (900, 640);
+
+/// Registers the embedded font as plotters' "sans-serif" once per process. Both backends
+/// need it: PNG to rasterise text, SVG to lay it out.
+fn ensure_font() -> Result<(), ReportError> {
+    static REGISTERED: OnceLock<bool> = OnceLock::new();
+    let ok = *REGISTERED.get_or_init(|| {
+        plotters::style::register_font("sans-serif", FontStyle::Normal, DEJAVU_SANS).is_ok()
+    });
+    if ok {
+        Ok(())
+    } else {
+        Err(ReportError::Font)
+    }
+}
+
+/// Output format of a figure file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlotFormat {
+    Svg,
+    Png,
+}
+
+impl PlotFormat {
+    /// From the file extension (case-insensitive).
+    pub fn from_path(path: &Path) -> Result<Self, ReportError> {
+        match path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase)
+            .as_deref()
+        {
+            Some("svg") => Ok(PlotFormat::Svg),
+            Some("png") => Ok(PlotFormat::Png),
+            _ => Err(ReportError::Format(path.to_path_buf())),
+        }
+    }
+}
+
+fn draw_err<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> ReportError {
+    ReportError::Draw(e.to_string())
+}
+
+/// Renders into the file `path`, SVG or PNG by its extension: `svg` and `png` draw the same
+/// figure on the two backends.
+fn render_file<S, P>(path: &Path, svg: S, png: P) -> Result<(), ReportError>
+where
+    S: FnOnce(DrawingArea<SVGBackend, Shift>) -> Result<(), ReportError>,
+    P: FnOnce(DrawingArea<BitMapBackend, Shift>) -> Result<(), ReportError>,
+{
+    let format = PlotFormat::from_path(path)?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        if !dir.is_dir() {
+            return Err(ReportError::Io {
+                path: path.to_path_buf(),
+                message: format!("folder {} does not exist", dir.display()),
+            });
+        }
+    }
+    ensure_font()?;
+    match format {
+        PlotFormat::Svg => svg(SVGBackend::new(path, FIGURE_SIZE).into_drawing_area()),
+        PlotFormat::Png => png(BitMapBackend::new(path, FIGURE_SIZE).into_drawing_area()),
+    }
+}
+
+/// Renders with `draw` into an SVG string.
+fn render_svg<F>(draw: F) -> Result<String, ReportError>
+where
+    F: FnOnce(DrawingArea<SVGBackend, Shift>) -> Result<(), ReportError>,
+{
+    ensure_font()?;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, FIGURE_SIZE).into_drawing_area();
+        draw(root)?;
+    }
+    Ok(svg)
+}
+
+/// A padded [lo, hi] range over finite values; `None` when there are none.
+fn padded_range(values: impl IntoIterator<Item = f64>, pad: f64) -> Option<(f64, f64)> {
+    let (lo, hi) = values
+        .into_iter()
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    if lo.is_nan() || hi.is_nan() || lo > hi {
+        return None;
+    }
+    let span = if hi > lo { hi - lo } else { lo.abs().max(1.0) };
+    Some((lo - pad * span, hi + pad * span))
+}
+
+/// A positive range for log axes, widened by a factor; `None` when no value is > 0.
+fn log_range(values: impl IntoIterator<Item = f64>) -> Option<(f64, f64)> {
+    let (lo, hi) = values
+        .into_iter()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    if lo.is_nan() || hi.is_nan() || lo > hi {
+        return None;
+    }
+    Some((lo / 1.5, hi * 1.5))
+}
+
+/// A log-axis tick: plain decimals between 0.01 and 10⁴, else one-digit scientific.
+fn log_tick(v: f64) -> String {
+    if (1e-2..1e4).contains(&v.abs()) {
+        let s = format!("{v:.3}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        format!("{v:.0e}")
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// (a) the normalised curve and its two-segment fit
+// ---------------------------------------------------------------------------------------
+
+fn options_of(fit: &CurveFit) -> FitOptions {
+    FitOptions {
+        model: fit.model,
+        origin: fit.origin,
+        x_min: fit.x_min,
+        x_max: fit.x_max,
+        bootstrap_resamples: 0,
+    }
+}
+
+fn draw_curve_fit<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    pts: &FitPoints,
+    fit: &CurveFit,
+) -> Result<(), ReportError>
+where
+    DB::ErrorType: 'static,
+{
+    let all_u = pts.u.iter().copied().chain(pts.outside.iter().map(|p| p.0));
+    let (u_lo, u_hi) = padded_range(all_u, 0.03)
+        .ok_or_else(|| ReportError::NoData("the fit uses no samples".into()))?;
+    let (fit_lo, fit_hi) = padded_range(pts.u.iter().copied(), 0.0)
+        .ok_or_else(|| ReportError::NoData("the fit uses no samples".into()))?;
+    let line: Vec<(f64, f64)> = [fit_lo, fit.breakpoint, fit_hi]
+        .into_iter()
+        .map(|u| (u, fit.predict(u)))
+        .collect();
+    let all_v = pts
+        .v
+        .iter()
+        .copied()
+        .chain(pts.outside.iter().map(|p| p.1))
+        .chain(line.iter().map(|p| p.1));
+    let (v_lo, v_hi) =
+        padded_range(all_v, 0.05).ok_or_else(|| ReportError::NoData("no finite force".into()))?;
+    let (u_name, v_name) = fit.model.axis_names();
+    let slope_text = match fit.k_lg {
+        Some(k) => format!("k = {:.2}, K = lg k = {:.3}", fit.slope, k),
+        None => format!("K = {:.3}", fit.slope),
+    };
+    let caption = format!(
+        "{} fit ({} origin): h0/R = {:.3}, {}",
+        fit.model, fit.origin, fit.h0_over_r, slope_text
+    );
+
+    root.fill(&WHITE).map_err(draw_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(caption, ("sans-serif", 22))
+        .margin(16)
+        .x_label_area_size(48)
+        .y_label_area_size(64)
+        .build_cartesian_2d(u_lo..u_hi, v_lo..v_hi)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc(u_name)
+        .y_desc(v_name)
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(draw_err)?;
+    let grey = RGBColor(170, 170, 170);
+    if !pts.outside.is_empty() {
+        chart
+            .draw_series(
+                pts.outside
+                    .iter()
+                    .map(|&(u, v)| Circle::new((u, v), 2, grey.filled())),
+            )
+            .map_err(draw_err)?
+            .label("outside the window")
+            .legend(move |(x, y)| Circle::new((x, y), 3, grey.filled()));
+    }
+    chart
+        .draw_series(
+            pts.u
+                .iter()
+                .zip(&pts.v)
+                .map(|(&u, &v)| Circle::new((u, v), 2, BLUE.filled())),
+        )
+        .map_err(draw_err)?
+        .label(format!("samples ({} used)", pts.u.len()))
+        .legend(|(x, y)| Circle::new((x, y), 3, BLUE.filled()));
+    chart
+        .draw_series(LineSeries::new(line.clone(), RED.stroke_width(2)))
+        .map_err(draw_err)?
+        .label("two-segment fit")
+        .legend(|(x, y)| PathElement::new(vec![(x - 10, y), (x + 10, y)], RED.stroke_width(2)));
+    chart
+        .draw_series(DashedLineSeries::new(
+            vec![(fit.breakpoint, v_lo), (fit.breakpoint, v_hi)],
+            6,
+            4,
+            BLACK.stroke_width(1),
+        ))
+        .map_err(draw_err)?
+        .label(format!("h0: x = {:.3}", fit.h0_over_r))
+        .legend(|(x, y)| PathElement::new(vec![(x - 10, y), (x + 10, y)], BLACK));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()
+        .map_err(draw_err)?;
+    root.present().map_err(draw_err)
+}
+
+/// Figure (a) as an SVG string.
+pub fn curve_fit_svg(
+    curve: &Curve,
+    norm: &Normalisation,
+    fit: &CurveFit,
+) -> Result<String, ReportError> {
+    let pts = fit_points(curve, norm, &options_of(fit))?;
+    render_svg(|root| draw_curve_fit(root, &pts, fit))
+}
+
+/// Figure (a) written to `path` (`.svg` or `.png`).
+pub fn plot_curve_fit(
+    path: &Path,
+    curve: &Curve,
+    norm: &Normalisation,
+    fit: &CurveFit,
+) -> Result<(), ReportError> {
+    let pts = fit_points(curve, norm, &options_of(fit))?;
+    render_file(
+        path,
+        |root| draw_curve_fit(root, &pts, fit),
+        |root| draw_curve_fit(root, &pts, fit),
+    )
+}
+
+// ---------------------------------------------------------------------------------------
+// (b) lateral forces, log–log
+// ---------------------------------------------------------------------------------------
+
+struct LateralData {
+    tangential: Vec<(f64, f64)>,
+    normal: Vec<(f64, f64)>,
+}
+
+fn lateral_data(curve: &Curve, origin_shift_m: f64) -> LateralData {
+    let pick = |f: fn(&crate::curve::CurveSample) -> f64| -> Vec<(f64, f64)> {
+        curve
+            .samples
+            .iter()
+            .map(|s| ((s.depth_m - origin_shift_m) * 1e3, f(s)))
+            .filter(|(h, v)| h.is_finite() && v.is_finite() && *h > 0.0 && *v > 0.0)
+            .collect()
+    };
+    LateralData {
+        tangential: pick(|s| s.f_lat_tangential_n),
+        normal: pick(|s| s.f_lat_normal_n),
+    }
+}
+
+fn draw_lateral<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    data: &LateralData,
+    fit: &CurveFit,
+) -> Result<(), ReportError>
+where
+    DB::ErrorType: 'static,
+{
+    let all = data.tangential.iter().chain(&data.normal);
+    let (h_lo, h_hi) = log_range(all.clone().map(|p| p.0))
+        .ok_or_else(|| ReportError::NoData("no lateral sample with h > 0 and F > 0".into()))?;
+    let (f_lo, f_hi) = log_range(all.map(|p| p.1))
+        .ok_or_else(|| ReportError::NoData("no lateral sample with h > 0 and F > 0".into()))?;
+    let lat = &fit.lateral;
+    let caption = match lat.ratio {
+        Some(r) => format!("Lateral forces: F_t/F_n = 10^(C1 - C2) = {r:.3}"),
+        None => "Lateral forces".to_string(),
+    };
+    root.fill(&WHITE).map_err(draw_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(caption, ("sans-serif", 22))
+        .margin(16)
+        .x_label_area_size(48)
+        .y_label_area_size(72)
+        .build_cartesian_2d((h_lo..h_hi).log_scale(), (f_lo..f_hi).log_scale())
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("h [mm]")
+        .y_desc("F [N]")
+        .x_label_formatter(&|v| log_tick(*v))
+        .y_label_formatter(&|v| log_tick(*v))
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(draw_err)?;
+    let orange = RGBColor(230, 120, 0);
+    let series = [
+        (
+            &data.tangential,
+            lat.a1,
+            lat.c1,
+            orange,
+            "tangential",
+            "A1",
+            "C1",
+        ),
+        (&data.normal, lat.a2, lat.c2, BLUE, "normal", "A2", "C2"),
+    ];
+    for (points, a, c, color, name, a_name, c_name) in series {
+        chart
+            .draw_series(points.iter().map(|&p| Circle::new(p, 2, color.filled())))
+            .map_err(draw_err)?
+            .label(name.to_string())
+            .legend(move |(x, y)| Circle::new((x, y), 3, color.filled()));
+        if let (Some(a), Some(c)) = (a, c) {
+            let line: Vec<(f64, f64)> = (0..=40)
+                .map(|i| {
+                    let h = h_lo * (h_hi / h_lo).powf(i as f64 / 40.0);
+                    (h, 10f64.powf(c) * h.powf(a))
+                })
+                .filter(|(_, f)| *f >= f_lo && *f <= f_hi)
+                .collect();
+            chart
+                .draw_series(LineSeries::new(line, color.stroke_width(2)))
+                .map_err(draw_err)?
+                .label(format!("lg F = {a:.3} lg h {c:+.3} ({a_name}, {c_name})"))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x - 10, y), (x + 10, y)], color.stroke_width(2))
+                });
+        }
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()
+        .map_err(draw_err)?;
+    root.present().map_err(draw_err)
+}
+
+/// Figure (b) as an SVG string.
+pub fn lateral_svg(curve: &Curve, fit: &CurveFit) -> Result<String, ReportError> {
+    let data = lateral_data(curve, fit.origin_shift_m);
+    render_svg(|root| draw_lateral(root, &data, fit))
+}
+
+/// Figure (b) written to `path` (`.svg` or `.png`).
+pub fn plot_lateral(path: &Path, curve: &Curve, fit: &CurveFit) -> Result<(), ReportError> {
+    let data = lateral_data(curve, fit.origin_shift_m);
+    render_file(
+        path,
+        |root| draw_lateral(root, &data, fit),
+        |root| draw_lateral(root, &data, fit),
+    )
+}
+
+// ---------------------------------------------------------------------------------------
+// (c) K against μ
+// ---------------------------------------------------------------------------------------
+
+const SERIES_COLORS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(140, 86, 75),
+];
+
+/// (μ, mean K, std K) of each row of each series on `basis`.
+fn k_mu_points(table: &KMuTable, basis: Basis) -> Vec<Vec<(f64, f64, f64)>> {
+    table
+        .series
+        .iter()
+        .map(|s| {
+            s.rows
+                .iter()
+                .filter_map(|r| {
+                    let summary = match basis {
+                        Basis::Material => &r.stats.k_lg,
+                        Basis::Bulk => &r.stats.k_lg_bulk,
+                    };
+                    summary.mean.map(|m| (r.mu, m, summary.std.unwrap_or(0.0)))
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn draw_k_mu<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    table: &KMuTable,
+    basis: Basis,
+) -> Result<(), ReportError>
+where
+    DB::ErrorType: 'static,
+{
+    let points = k_mu_points(table, basis);
+    let flat: Vec<(f64, f64, f64)> = points.iter().flatten().copied().collect();
+    if flat.is_empty() {
+        return Err(ReportError::NoData(format!(
+            "no run has K on the {} basis",
+            basis.label()
+        )));
+    }
+    let (mu_lo, mu_hi) = padded_range(flat.iter().map(|p| p.0), 0.05)
+        .ok_or_else(|| ReportError::NoData("no μ".into()))?;
+    let mu_lo = mu_lo.max(0.0);
+    let grid: Vec<f64> = (0..=100)
+        .map(|i| mu_lo + (mu_hi - mu_lo) * i as f64 / 100.0)
+        .collect();
+    let paper: Vec<(f64, f64)> = grid.iter().map(|&m| (m, paper_k_lg(m))).collect();
+    let k_values = flat
+        .iter()
+        .flat_map(|p| [p.1 - p.2, p.1 + p.2])
+        .chain(paper.iter().map(|p| p.1));
+    let (k_lo, k_hi) =
+        padded_range(k_values, 0.08).ok_or_else(|| ReportError::NoData("no finite K".into()))?;
+
+    root.fill(&WHITE).map_err(draw_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!("K = lg k against μ, {} basis", basis.label()),
+            ("sans-serif", 22),
+        )
+        .margin(16)
+        .x_label_area_size(48)
+        .y_label_area_size(64)
+        .build_cartesian_2d(mu_lo..mu_hi, k_lo..k_hi)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("μ_pp")
+        .y_desc("K = lg k")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(draw_err)?;
+    // The paper's Eq. 10, one dashed line per branch (it is discontinuous at μ = 0.5).
+    for (i, branch) in [Branch::Low, Branch::High].into_iter().enumerate() {
+        let part: Vec<(f64, f64)> = paper
+            .iter()
+            .copied()
+            .filter(|p| Branch::of(p.0) == branch)
+            .collect();
+        let drawn = chart
+            .draw_series(DashedLineSeries::new(part, 8, 5, BLACK.stroke_width(2)))
+            .map_err(draw_err)?;
+        if i == 0 {
+            drawn
+                .label("paper, Eq. 10")
+                .legend(|(x, y)| PathElement::new(vec![(x - 10, y), (x + 10, y)], BLACK));
+        }
+    }
+    for (si, (series, pts)) in table.series.iter().zip(&points).enumerate() {
+        let color = SERIES_COLORS[si % SERIES_COLORS.len()];
+        let bar = color.stroke_width(1);
+        for &(mu, k, sd) in pts {
+            let cap = 0.008 * (mu_hi - mu_lo);
+            let segments = [
+                vec![(mu, k - sd), (mu, k + sd)],
+                vec![(mu - cap, k - sd), (mu + cap, k - sd)],
+                vec![(mu - cap, k + sd), (mu + cap, k + sd)],
+            ];
+            chart
+                .draw_series(segments.into_iter().map(|s| PathElement::new(s, bar)))
+                .map_err(draw_err)?;
+        }
+        chart
+            .draw_series(
+                pts.iter()
+                    .map(|&(mu, k, _)| Circle::new((mu, k), 4, color.filled())),
+            )
+            .map_err(draw_err)?
+            .label(format!("{} (mean ± sd)", series.label))
+            .legend(move |(x, y)| Circle::new((x, y), 4, color.filled()));
+        let mut labelled = false;
+        for branch in [Branch::Low, Branch::High] {
+            let Some(eq) = series.eq10_fit(basis, branch) else {
+                continue;
+            };
+            let curve: Vec<(f64, f64)> = grid
+                .iter()
+                .filter(|&&m| Branch::of(m) == branch)
+                .filter_map(|&m| eq.k_lg(m).map(|k| (m, k)))
+                .collect();
+            if curve.is_empty() {
+                continue;
+            }
+            let drawn = chart
+                .draw_series(LineSeries::new(curve, color.stroke_width(2)))
+                .map_err(draw_err)?;
+            if !labelled {
+                labelled = true;
+                drawn
+                    .label(format!("{}: fitted Eq. 10", series.label))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x - 10, y), (x + 10, y)], color.stroke_width(2))
+                    });
+            }
+        }
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()
+        .map_err(draw_err)?;
+    root.present().map_err(draw_err)
+}
+
+/// Figure (c) as an SVG string.
+pub fn k_mu_svg(table: &KMuTable, basis: Basis) -> Result<String, ReportError> {
+    render_svg(|root| draw_k_mu(root, table, basis))
+}
+
+/// Figure (c) written to `path` (`.svg` or `.png`).
+pub fn plot_k_mu(path: &Path, table: &KMuTable, basis: Basis) -> Result<(), ReportError> {
+    render_file(
+        path,
+        |root| draw_k_mu(root, table, basis),
+        |root| draw_k_mu(root, table, basis),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::fit::tests::{norm_for, Synthetic};
+    use crate::analysis::fit::{fit_curve, FitModel};
+    use crate::analysis::table::{k_mu_table, paper_k, RunSummary};
+    use crate::spec::RunSpec;
+
+    fn noisy() -> Synthetic {
+        Synthetic {
+            x0: 0.6,
+            k1: 4.0,
+            k: 20.0,
+            f_start: 0.5,
+            sigma: 0.3,
+            ar1: 0.0,
+            seed: 3,
+        }
+    }
+
+    fn fitted(model: FitModel) -> (Curve, Normalisation, CurveFit) {
+        let norm = norm_for("cylinder", 0.020, 1500.0, Some(0.6));
+        let curve = noisy().curve(&norm);
+        let options = FitOptions {
+            model,
+            x_max: Some(2.2),
+            ..FitOptions::default()
+        };
+        let fit = fit_curve(&curve, &norm, &options).unwrap();
+        (curve, norm, fit)
+    }
+
+    /// Width and height from a PNG's IHDR chunk, after checking the signature.
+    fn png_size(bytes: &[u8]) -> Option<(u32, u32)> {
+        if bytes.len() < 24 || &bytes[..8] != b"\x89PNG\r\n\x1a\n" {
+            return None;
+        }
+        let w = u32::from_be_bytes(bytes[16..20].try_into().ok()?);
+        let h = u32::from_be_bytes(bytes[20..24].try_into().ok()?);
+        Some((w, h))
+    }
+
+    fn friction_sweep() -> KMuTable {
+        let mut runs = Vec::new();
+        for mu in [0.1, 0.2, 0.3, 0.4, 0.5, 0.7, 0.9] {
+            for seed in [1u64, 2] {
+                let spec = RunSpec::from_toml(&format!(
+                    "[bed]\nseed = {seed}\n[material]\nfriction_pp = {mu}\n"
+                ))
+                .unwrap();
+                let norm = Normalisation::from_spec(&spec, Some(0.6)).unwrap();
+                let syn = Synthetic {
+                    k: 0.6 * paper_k(mu),
+                    seed: seed * 100 + (mu * 10.0) as u64,
+                    ..noisy()
+                };
+                let fit = fit_curve(&syn.curve(&norm), &norm, &FitOptions::default()).unwrap();
+                runs.push(RunSummary::from_spec(&spec, Some(fit)).unwrap());
+            }
+        }
+        k_mu_table(&runs)
+    }
+
+    #[test]
+    fn log_ticks_are_short() {
+        assert_eq!(log_tick(9.999999e-5), "1e-4");
+        assert_eq!(log_tick(0.1), "0.1");
+        assert_eq!(log_tick(10.0), "10");
+        assert_eq!(log_tick(2.5e6), "2e6");
+    }
+
+    #[test]
+    fn the_embedded_font_lays_out_text() {
+        ensure_font().unwrap();
+        let font: FontDesc = ("sans-serif", 20).into_font();
+        let ((x0, _), (x1, _)) = font.layout_box("h0/R = 0.6").unwrap();
+        assert!(x1 - x0 > 50, "text width {}", x1 - x0);
+    }
+
+    #[test]
+    fn curve_fit_figure_in_svg_and_png() {
+        let dir = tempfile::tempdir().unwrap();
+        for model in [FitModel::Linear, FitModel::Semilog, FitModel::Loglog] {
+            let (curve, norm, fit) = fitted(model);
+            let svg = curve_fit_svg(&curve, &norm, &fit).unwrap();
+            assert!(svg.starts_with("<svg") && svg.contains("<text"), "{model}");
+            assert!(svg.contains("h0/R"), "the caption names h0");
+            assert!(
+                svg.contains("outside the window"),
+                "x_max leaves samples out"
+            );
+            let png = dir.path().join(format!("fit-{model}.png"));
+            plot_curve_fit(&png, &curve, &norm, &fit).unwrap();
+            let bytes = std::fs::read(&png).unwrap();
+            assert_eq!(png_size(&bytes), Some(FIGURE_SIZE));
+            let file = dir.path().join(format!("fit-{model}.svg"));
+            plot_curve_fit(&file, &curve, &norm, &fit).unwrap();
+            assert!(std::fs::read_to_string(&file).unwrap().contains("</svg>"));
+        }
+    }
+
+    #[test]
+    fn lateral_figure_in_svg_and_png() {
+        let (curve, _, fit) = fitted(FitModel::Linear);
+        let svg = lateral_svg(&curve, &fit).unwrap();
+        assert!(svg.contains("tangential") && svg.contains("normal"));
+        assert!(svg.contains("2.429"), "the fitted A1 is in the legend");
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("lateral.png");
+        plot_lateral(&png, &curve, &fit).unwrap();
+        assert_eq!(png_size(&std::fs::read(&png).unwrap()), Some(FIGURE_SIZE));
+    }
+
+    #[test]
+    fn k_mu_figure_in_svg_and_png() {
+        let table = friction_sweep();
+        for basis in [Basis::Bulk, Basis::Material] {
+            let svg = k_mu_svg(&table, basis).unwrap();
+            assert!(svg.contains("paper, Eq. 10") && svg.contains("fitted Eq. 10"));
+            assert!(svg.contains(basis.label()));
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("k_mu.png");
+        plot_k_mu(&png, &table, Basis::Bulk).unwrap();
+        assert_eq!(png_size(&std::fs::read(&png).unwrap()), Some(FIGURE_SIZE));
+    }
+
+    #[test]
+    fn plots_that_cannot_be_made_are_errors() {
+        let (mut curve, norm, fit) = fitted(FitModel::Linear);
+        let dir = tempfile::tempdir().unwrap();
+        assert!(matches!(
+            plot_curve_fit(&dir.path().join("fit.jpg"), &curve, &norm, &fit),
+            Err(ReportError::Format(_))
+        ));
+        assert!(matches!(
+            plot_curve_fit(&dir.path().join("missing/fit.svg"), &curve, &norm, &fit),
+            Err(ReportError::Io { .. })
+        ));
+        for s in curve.samples.iter_mut() {
+            s.f_lat_normal_n = 0.0;
+            s.f_lat_tangential_n = 0.0;
+        }
+        assert!(matches!(
+            lateral_svg(&curve, &fit),
+            Err(ReportError::NoData(_))
+        ));
+        assert!(matches!(
+            curve_fit_svg(&Curve::default(), &norm, &fit),
+            Err(ReportError::Analysis(_))
+        ));
+        assert!(matches!(
+            k_mu_svg(&k_mu_table(&[]), Basis::Bulk),
+            Err(ReportError::NoData(_))
+        ));
+    }
+}
