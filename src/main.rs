@@ -2,11 +2,16 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
+use demsweep::analysis::{
+    field_table, fit_curve, k_mu_table, Basis, FitOptions, Normalisation, RunSummary,
+};
+use demsweep::curve::Curve;
 use demsweep::dem::bed::{grain_count, Phase};
 use demsweep::dem::SOLVER_VERSION;
+use demsweep::report::plots::{plot_curve_fit, plot_k_mu, plot_lateral};
 use demsweep::runner::{
-    default_bed_cache, run_penetration, write_atomic, BedCache, BedSource, Control, RunOptions,
-    RunRecord,
+    default_bed_cache, read_run_dir, run_penetration, write_run_dir, BedCache, BedSource, Control,
+    RunOptions, RunRecord,
 };
 use demsweep::spec::RunSpec;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -76,6 +81,65 @@ enum Command {
         #[command(flatten)]
         cache: CacheArgs,
     },
+    /// Fit a curve (DESIGN.md §3): JSON on stdout; exit status 3 when it cannot be fitted.
+    Fit {
+        /// The curve (curve.csv of a run).
+        curve: PathBuf,
+        /// The run's spec (TOML or the run folder's spec.json).
+        #[arg(long)]
+        spec: PathBuf,
+        /// linear (F* against x), semilog (lg F* against x) or loglog (lg F* against lg x).
+        #[arg(long, default_value = "linear")]
+        model: String,
+        /// Where h = 0 is: surface (the mean free surface) or contact (first bottom force).
+        #[arg(long, default_value = "surface")]
+        origin: String,
+        /// Fit only samples with x = h/R̃ at least this.
+        #[arg(long)]
+        x_min: Option<f64>,
+        /// Fit only samples with x = h/R̃ at most this.
+        #[arg(long)]
+        x_max: Option<f64>,
+        /// The bed's solid fraction φ for the bulk basis (default: run.json beside the curve).
+        #[arg(long)]
+        solid_fraction: Option<f64>,
+        /// Also draw the normalised curve with its fit (.svg or .png).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Also draw the lateral forces with their power laws (.svg or .png).
+        #[arg(long)]
+        plot_lateral: Option<PathBuf>,
+    },
+    /// Tables of fitted K from run folders (written by `demsweep run`).
+    Table {
+        #[command(subcommand)]
+        table: TableKind,
+    },
+}
+
+#[derive(Subcommand)]
+enum TableKind {
+    /// K(μ): runs grouped by all but material.friction_pp and bed.seed, with Eq. 10 fits.
+    KMu {
+        /// Run folders.
+        dirs: Vec<PathBuf>,
+        /// md, csv or json.
+        #[arg(long, default_value = "md")]
+        format: String,
+        /// Also draw K against μ with Eq. 10 (.svg or .png).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
+    /// K against any swept field (e.g. intruder.radius, material.density, intruder.shape).
+    Field {
+        /// The dotted field, e.g. intruder.radius.
+        field: String,
+        /// Run folders.
+        dirs: Vec<PathBuf>,
+        /// md, csv or json.
+        #[arg(long, default_value = "md")]
+        format: String,
+    },
 }
 
 fn main() -> Result<()> {
@@ -113,6 +177,34 @@ fn main() -> Result<()> {
             grains,
             cache,
         } => with_threads(threads, |n| cmd_bench(n, steps, grains, &cache.cache())),
+        Command::Fit {
+            curve,
+            spec,
+            model,
+            origin,
+            x_min,
+            x_max,
+            solid_fraction,
+            plot,
+            plot_lateral,
+        } => {
+            let code = cmd_fit(FitArgs {
+                curve,
+                spec,
+                model,
+                origin,
+                x_min,
+                x_max,
+                solid_fraction,
+                plot,
+                plot_lateral,
+            })?;
+            if code != 0 {
+                std::process::exit(code);
+            }
+            Ok(())
+        }
+        Command::Table { table } => cmd_table(table),
     }
 }
 
@@ -132,10 +224,16 @@ where
     pool.install(|| f(n))
 }
 
+/// Reads a run spec: TOML, or JSON when the file name ends in `.json`.
 fn read_spec(path: &Path) -> Result<RunSpec> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    RunSpec::from_toml(&text).with_context(|| format!("invalid spec {}", path.display()))
+    let spec = if path.extension().is_some_and(|e| e == "json") {
+        RunSpec::from_json(&text)
+    } else {
+        RunSpec::from_toml(&text)
+    };
+    spec.with_context(|| format!("invalid spec {}", path.display()))
 }
 
 fn bar(len: u64, template: &str, quiet: bool) -> ProgressBar {
@@ -258,11 +356,7 @@ fn cmd_run(
         bed_wall_s,
         resumed: outcome.resumed,
     };
-    write_atomic(&out.join("curve.csv"), outcome.curve.to_csv().as_bytes())?;
-    write_atomic(
-        &out.join("run.json"),
-        serde_json::to_string_pretty(&record)?.as_bytes(),
-    )?;
+    let fit = write_run_dir(out, &spec, &outcome.curve, &record)?;
     let _ = std::fs::remove_file(&checkpoint_path);
     let m = &record.metrics;
     if m.inertial_warning {
@@ -272,8 +366,12 @@ fn cmd_run(
         );
     }
     let last = outcome.curve.samples.last().copied().unwrap_or_default();
+    let fit_text = match (fit["h0_over_r"].as_f64(), fit["k_lg"].as_f64()) {
+        (Some(h0), Some(k)) => format!("h0/R {h0:.3}, K {k:.3}"),
+        _ => format!("no fit ({})", fit["error"].as_str().unwrap_or("?")),
+    };
     println!(
-        "done: {} grains (phi {:.3}), {} steps in {:.1} s ({:.2e} particle-steps/s, {} threads), {} samples, F_bottom {:.3} N at h = {:.1} mm, I = {:.1e} -> {}",
+        "done: {} grains (phi {:.3}), {} steps in {:.1} s ({:.2e} particle-steps/s, {} threads), {} samples, F_bottom {:.3} N at h = {:.1} mm, {fit_text}, I = {:.1e} -> {}",
         m.grains,
         m.solid_fraction,
         m.steps,
@@ -328,5 +426,109 @@ fn cmd_bench(threads: usize, steps: u64, grains: Option<usize>, cache: &BedCache
         world.heap_bytes() as f64 / n as f64
     );
     println!("particle_steps_per_s={rate:.0}");
+    Ok(())
+}
+
+struct FitArgs {
+    curve: PathBuf,
+    spec: PathBuf,
+    model: String,
+    origin: String,
+    x_min: Option<f64>,
+    x_max: Option<f64>,
+    solid_fraction: Option<f64>,
+    plot: Option<PathBuf>,
+    plot_lateral: Option<PathBuf>,
+}
+
+/// `demsweep fit`: prints the fit, or `{"error": …}` and returns exit status 3.
+fn cmd_fit(a: FitArgs) -> Result<i32> {
+    let spec = read_spec(&a.spec)?;
+    let text = std::fs::read_to_string(&a.curve)
+        .with_context(|| format!("reading {}", a.curve.display()))?;
+    let fail = |reason: String| {
+        println!("{}", serde_json::json!({ "error": reason }));
+        Ok(3)
+    };
+    let curve = match Curve::from_csv(&text) {
+        Ok(c) => c,
+        Err(e) => return fail(format!("{}: {e}", a.curve.display())),
+    };
+    let solid_fraction = a.solid_fraction.or_else(|| {
+        let run_json = a.curve.parent()?.join("run.json");
+        let record: RunRecord =
+            serde_json::from_str(&std::fs::read_to_string(run_json).ok()?).ok()?;
+        Some(record.metrics.solid_fraction)
+    });
+    let options = (|| {
+        Ok::<_, demsweep::analysis::AnalysisError>(FitOptions {
+            model: a.model.parse()?,
+            origin: a.origin.parse()?,
+            x_min: a.x_min,
+            x_max: a.x_max,
+            ..FitOptions::default()
+        })
+    })();
+    let fitted = options.and_then(|opts| {
+        let norm = Normalisation::from_spec(&spec, solid_fraction)?;
+        fit_curve(&curve, &norm, &opts).map(|f| (f, norm))
+    });
+    let (fit, norm) = match fitted {
+        Ok(x) => x,
+        Err(e) => return fail(e.to_string()),
+    };
+    println!("{}", serde_json::to_string_pretty(&fit)?);
+    if let Some(p) = &a.plot {
+        plot_curve_fit(p, &curve, &norm, &fit)
+            .with_context(|| format!("plotting {}", p.display()))?;
+    }
+    if let Some(p) = &a.plot_lateral {
+        plot_lateral(p, &curve, &fit).with_context(|| format!("plotting {}", p.display()))?;
+    }
+    Ok(0)
+}
+
+/// Reads run folders into table rows; a folder that cannot be read is an error.
+fn run_summaries(dirs: &[PathBuf]) -> Result<Vec<RunSummary>> {
+    if dirs.is_empty() {
+        bail!("give at least one run folder");
+    }
+    dirs.iter()
+        .map(|d| {
+            let run = read_run_dir(d)?;
+            Ok(RunSummary::from_spec(&run.spec, run.fit)?)
+        })
+        .collect()
+}
+
+fn cmd_table(table: TableKind) -> Result<()> {
+    match table {
+        TableKind::KMu { dirs, format, plot } => {
+            let t = k_mu_table(&run_summaries(&dirs)?);
+            match format.as_str() {
+                "md" => print!("{}", t.to_markdown()),
+                "csv" => print!("{}", t.to_csv()),
+                "json" => println!("{}", t.to_json()?),
+                other => bail!("--format must be md, csv or json, not {other:?}"),
+            }
+            if let Some(p) = plot {
+                plot_k_mu(&p, &t, Basis::Bulk)
+                    .with_context(|| format!("plotting {}", p.display()))?;
+            }
+        }
+        TableKind::Field {
+            field,
+            dirs,
+            format,
+        } => {
+            let t = field_table(&run_summaries(&dirs)?, &field);
+            match format.as_str() {
+                "md" => print!("{}", t.to_markdown()),
+                "csv" => print!("{}", t.to_csv()),
+                "json" => println!("{}", t.to_json()?),
+                other => bail!("--format must be md, csv or json, not {other:?}"),
+            }
+        }
+    }
     Ok(())
 }

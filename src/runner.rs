@@ -1,10 +1,11 @@
 //! Running one penetration with files around it: the settled-bed cache, checkpoints and the
 //! run's output folder (DESIGN.md "Outputs of a run"). The CLI and the worker both use it.
 
-use crate::curve::Curve;
+use crate::analysis::{fit_curve, CurveFit, FitOptions, Normalisation};
+use crate::curve::{Curve, CurveError};
 use crate::dem::bed::{bed_key, Bed, BedBuilder, Phase};
 use crate::dem::penetration::{CheckpointError, Penetration, Progress, RunMetrics};
-use crate::spec::RunSpec;
+use crate::spec::{RunSpec, SpecError};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -24,6 +25,15 @@ pub enum RunError {
     },
     #[error("the run was stopped")]
     Stopped,
+    #[error("{path}: {source}")]
+    Spec { path: PathBuf, source: SpecError },
+    #[error("{path}: {source}")]
+    Curve { path: PathBuf, source: CurveError },
+    #[error("{path}: {source}")]
+    Json {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
@@ -217,5 +227,95 @@ pub fn run_penetration(
         wall_s: wall,
         particle_steps_per_s: rate,
         resumed,
+    })
+}
+
+/// The default analysis of a finished run (`fit.json`): the linear model, surface origin,
+/// with the bed's solid fraction for the bulk basis. A curve that cannot be fitted gives
+/// `{"error": "<reason>"}`.
+pub fn default_fit(
+    spec: &RunSpec,
+    curve: &Curve,
+    solid_fraction: Option<f64>,
+) -> serde_json::Value {
+    let fit = Normalisation::from_spec(spec, solid_fraction)
+        .and_then(|norm| fit_curve(curve, &norm, &FitOptions::default()));
+    match fit {
+        Ok(f) => serde_json::to_value(&f).unwrap_or(serde_json::Value::Null),
+        Err(e) => e.to_json(),
+    }
+}
+
+/// File names inside a run folder.
+pub const SPEC_FILE: &str = "spec.json";
+pub const CURVE_FILE: &str = "curve.csv";
+pub const RUN_FILE: &str = "run.json";
+pub const FIT_FILE: &str = "fit.json";
+
+/// Writes a finished run's folder: `spec.json` (the canonical spec, all defaults filled),
+/// `curve.csv`, `run.json` and `fit.json`.
+pub fn write_run_dir(
+    dir: &Path,
+    spec: &RunSpec,
+    curve: &Curve,
+    record: &RunRecord,
+) -> Result<serde_json::Value, RunError> {
+    write_json(&dir.join(SPEC_FILE), spec.raw())?;
+    write_atomic(&dir.join(CURVE_FILE), curve.to_csv().as_bytes())?;
+    write_json(&dir.join(RUN_FILE), record)?;
+    let fit = default_fit(spec, curve, Some(record.metrics.solid_fraction));
+    write_json(&dir.join(FIT_FILE), &fit)?;
+    Ok(fit)
+}
+
+/// Writes pretty JSON atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), RunError> {
+    let text = serde_json::to_string_pretty(value).map_err(|source| RunError::Json {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    write_atomic(path, text.as_bytes())
+}
+
+/// A run folder read back.
+pub struct RunDir {
+    pub spec: RunSpec,
+    pub curve: Curve,
+    /// `run.json`, when present.
+    pub record: Option<RunRecord>,
+    /// `fit.json`, when present and a fit (not an error).
+    pub fit: Option<CurveFit>,
+}
+
+/// Reads a run folder written by [`write_run_dir`].
+pub fn read_run_dir(dir: &Path) -> Result<RunDir, RunError> {
+    let read = |name: &str| -> Result<String, RunError> {
+        let p = dir.join(name);
+        std::fs::read_to_string(&p).map_err(io_err(&p))
+    };
+    let spec_path = dir.join(SPEC_FILE);
+    let raw = serde_json::from_str(&read(SPEC_FILE)?).map_err(|source| RunError::Json {
+        path: spec_path.clone(),
+        source,
+    })?;
+    let spec = RunSpec::from_raw(raw).map_err(|source| RunError::Spec {
+        path: spec_path,
+        source,
+    })?;
+    let curve = Curve::from_csv(&read(CURVE_FILE)?).map_err(|source| RunError::Curve {
+        path: dir.join(CURVE_FILE),
+        source,
+    })?;
+    let record = read(RUN_FILE)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let fit = read(FIT_FILE)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    Ok(RunDir {
+        spec,
+        curve,
+        record,
+        fit,
     })
 }

@@ -121,6 +121,85 @@ fn run_writes_curve_and_run_json() {
     assert!(run["grains"].as_u64().unwrap() > 300);
     assert!(run["solid_fraction"].as_f64().unwrap() >= 0.58);
     assert!(!out.join("checkpoint.bin").exists());
+
+    // fit.json is written beside the curve, and `demsweep fit` gives the same analysis
+    let fit_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("fit.json")).unwrap()).unwrap();
+    let curve = out.join("curve.csv");
+    let plot = dir.join("fit.svg");
+    for model in ["linear", "semilog", "loglog"] {
+        let o = demsweep(&[
+            "fit",
+            curve.to_str().unwrap(),
+            "--spec",
+            spec.to_str().unwrap(),
+            "--model",
+            model,
+            "--plot",
+            plot.to_str().unwrap(),
+        ]);
+        assert!(
+            o.status.success(),
+            "{model}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let fit: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        for key in ["h0_over_r", "slope", "f0", "r2_first", "r2_second"] {
+            assert!(
+                fit[key].as_f64().is_some_and(f64::is_finite),
+                "{model} {key}: {fit}"
+            );
+        }
+        assert_eq!(fit["model"], model);
+        if model == "linear" {
+            assert_eq!(fit["h0_over_r"], fit_json["h0_over_r"]);
+            assert!(
+                fit["k_lg_bulk"].as_f64().is_some(),
+                "phi read from run.json: {fit}"
+            );
+        }
+    }
+    assert!(std::fs::read_to_string(&plot).unwrap().contains("<svg"));
+
+    // a table over the run folder
+    let o = demsweep(&["table", "k-mu", out.to_str().unwrap(), "--format", "csv"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("0.5"));
+}
+
+#[test]
+fn fit_of_a_broken_curve_exits_3_with_a_reason() {
+    let dir = temp_dir("fit-bad");
+    let spec = write(&dir, "small.toml", SMALL);
+    let cases = [
+        ("empty.csv", String::new()),
+        ("header.csv", "a,b,c\n1,2,3\n".to_string()),
+        (
+            "nan.csv",
+            "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n\n0.001,NaN,0,0,0,0\n"
+                .to_string(),
+        ),
+        (
+            "two.csv",
+            "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n\n0.001,1,0,0,0,1\n0.002,2,0,0,0,2\n"
+                .to_string(),
+        ),
+    ];
+    for (name, text) in cases {
+        let curve = write(&dir, name, &text);
+        let o = demsweep(&[
+            "fit",
+            curve.to_str().unwrap(),
+            "--spec",
+            spec.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(3), "{name}");
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert!(
+            v["error"].as_str().is_some_and(|r| !r.is_empty()),
+            "{name}: {v}"
+        );
+    }
 }
 
 /// A run killed after writing a checkpoint, resumed with `--resume`, ends with the same

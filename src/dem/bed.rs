@@ -83,7 +83,8 @@ impl Bed {
 }
 
 /// The cache key of a spec's bed: a hash of everything the settled bed depends on
-/// (container, sizes, seed, material, time step, damping, skin, solver version).
+/// (container, sizes, seed, material, time step, damping, skin, grain count, solver
+/// version; a change to the preparation itself must bump [`SOLVER_VERSION`]).
 pub fn bed_key(spec: &RunSpec) -> String {
     let raw = spec.raw();
     let key = serde_json::json!({
@@ -92,6 +93,7 @@ pub fn bed_key(spec: &RunSpec) -> String {
         "time_step_factor": raw.solver.time_step_factor,
         "damping": raw.solver.damping,
         "skin": raw.solver.skin,
+        "grains": grain_count(spec),
         "solver": SOLVER_VERSION,
     });
     sha256_hex(key.to_string().as_bytes())
