@@ -171,6 +171,34 @@ impl World {
         grain + pair + body
     }
 
+    /// The tangential springs of all listed pairs, keyed by the grains' stable ids
+    /// (lower id first; the spring is the lower id's against the other), m.
+    pub fn springs_by_id(&self) -> std::collections::BTreeMap<(u32, u32), Vec3> {
+        let mut out = std::collections::BTreeMap::new();
+        let id = &self.grains.id;
+        for i in 0..self.grains.len() {
+            for p in self.pairs.offsets[i] as usize..self.pairs.offsets[i + 1] as usize {
+                let j = self.pairs.partner[p] as usize;
+                let h = self.pairs.history[p];
+                if h == Vec3::ZERO {
+                    continue;
+                }
+                if id[i] < id[j] {
+                    out.insert((id[i], id[j]), h);
+                } else {
+                    out.insert((id[j], id[i]), -h);
+                }
+            }
+        }
+        out
+    }
+
+    /// Rebuilds the neighbour lists now (they are otherwise rebuilt when a grain has moved
+    /// half the skin); grains are re-sorted and the contact history carried over.
+    pub fn rebuild_now(&mut self) {
+        self.rebuild_lists();
+    }
+
     fn rebuild_lists(&mut self) {
         rebuild(
             &mut self.grains,
@@ -478,4 +506,56 @@ fn intruder_load(bodies: &BodyList) -> IntruderLoad {
         }
     }
     load
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::testbed::small_bed;
+
+    /// A quarter turn about z, exact in floating point.
+    fn quarter_turn(v: Vec3) -> Vec3 {
+        Vec3::new(-v.y, v.x, v.z)
+    }
+
+    /// A rebuild re-sorts the grains (new indices) and must carry every loaded tangential
+    /// spring over to the same pair of grains. Turning the bed a quarter turn about z (exact
+    /// in floating point) makes the rebuild's cell order differ from the old one.
+    #[test]
+    fn contact_history_survives_rebuilds_and_reordering() {
+        let mut w = small_bed().world.clone();
+        let before = w.springs_by_id();
+        assert!(
+            before.len() > 100,
+            "a settled frictional bed has loaded springs"
+        );
+        let g = &mut w.grains;
+        for v in g
+            .pos
+            .iter_mut()
+            .chain(g.vel.iter_mut())
+            .chain(g.omega.iter_mut())
+        {
+            *v = quarter_turn(*v);
+        }
+        for h in w.pairs.history.iter_mut() {
+            *h = quarter_turn(*h);
+        }
+        let ids_before = w.grains.id.clone();
+        w.rebuild_now();
+        let moved = ids_before
+            .iter()
+            .zip(&w.grains.id)
+            .filter(|(a, b)| a != b)
+            .count();
+        assert!(
+            moved > ids_before.len() / 2,
+            "the rebuild reordered only {moved} grains"
+        );
+        let expected: std::collections::BTreeMap<_, _> = before
+            .into_iter()
+            .map(|(k, h)| (k, quarter_turn(h)))
+            .collect();
+        assert_eq!(w.springs_by_id(), expected);
+    }
 }
