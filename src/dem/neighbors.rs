@@ -246,8 +246,12 @@ pub fn rebuild(
     let cell_of: Vec<u32> = order.iter().map(|&o| cell_of_old[o as usize]).collect();
     drop(cell_of_old);
 
-    let old_pairs = std::mem::take(pairs);
-    let old_bodies = std::mem::take(bodies);
+    // The force-pass scratch goes first: the peak memory of a rebuild is the old lists'
+    // ids and histories plus the new ones, never two full sets.
+    let mut old_pairs = std::mem::take(pairs);
+    let mut old_bodies = std::mem::take(bodies);
+    old_pairs.out = Vec::new();
+    old_bodies.out = Vec::new();
     let grains_ref = &*grains;
 
     struct Chunk {
@@ -341,6 +345,8 @@ pub fn rebuild(
             out
         })
         .collect();
+    drop(old_pairs);
+    drop(old_bodies);
 
     let mut offsets = Vec::with_capacity(n + 1);
     let mut body_offsets = Vec::with_capacity(n + 1);
@@ -367,8 +373,6 @@ pub fn rebuild(
         body.extend_from_slice(&c.body);
         body_history.extend_from_slice(&c.body_history);
     }
-    drop(old_pairs);
-    drop(old_bodies);
 
     // Reverse index, pairs ascending for each upper partner.
     let mut rev_offsets = vec![0u32; n + 1];
