@@ -153,9 +153,9 @@ fn run_writes_curve_and_run_json() {
         assert_eq!(fit["model"], model);
         if model == "linear" {
             assert_eq!(fit["h0_over_r"], fit_json["h0_over_r"]);
-            assert!(
-                fit["k_lg_bulk"].as_f64().is_some(),
-                "phi read from run.json: {fit}"
+            assert_eq!(
+                fit["solid_fraction"], run["solid_fraction"],
+                "phi from run.json"
             );
         }
     }
