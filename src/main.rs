@@ -11,7 +11,7 @@ use demsweep::runner::{
 use demsweep::spec::RunSpec;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 #[derive(Parser)]
 #[command(
@@ -76,6 +76,139 @@ enum Command {
         #[command(flatten)]
         cache: CacheArgs,
     },
+    /// Serve the HTTP API over a SQLite database (DESIGN.md §4).
+    Serve(ServeArgs),
+    /// Lease runs from a server and simulate them.
+    Worker(WorkerArgs),
+    /// Post a sweep (TOML) to a server; prints the sweep id.
+    Submit {
+        /// The sweep spec (TOML: name, base, grid, recompute).
+        file: PathBuf,
+        /// Simulate even parameter points that already have a result.
+        #[arg(long)]
+        recompute: bool,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
+    /// Runs of a sweep by state, progress and ETA.
+    Status {
+        /// The sweep id.
+        sweep: i64,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
+    /// Bearer tokens.
+    Token {
+        #[command(subcommand)]
+        command: TokenCommand,
+    },
+    /// Tables over many runs.
+    Table {
+        #[command(subcommand)]
+        command: TableCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum TokenCommand {
+    /// Create a token and print it on stdout (only its hash is stored; works while the
+    /// server runs).
+    Create {
+        /// The server's database file.
+        #[arg(long)]
+        db: PathBuf,
+        /// submit (create and read sweeps), work (lease runs) or admin (both).
+        #[arg(long)]
+        role: String,
+    },
+}
+
+#[derive(Subcommand)]
+enum TableCommand {
+    /// The K(mu) table (DESIGN.md §3) of run folders or of a sweep on a server.
+    KMu {
+        /// Run folders (curve.csv + run.json); not with --sweep.
+        dirs: Vec<PathBuf>,
+        /// A sweep id on the server.
+        #[arg(long, conflicts_with = "dirs")]
+        sweep: Option<i64>,
+        /// md, csv or json.
+        #[arg(long, default_value = "md")]
+        format: String,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
+}
+
+/// Where the server is and who we are.
+#[derive(clap::Args, Clone)]
+struct RemoteArgs {
+    /// Server URL.
+    #[arg(long, env = "DEMSWEEP_SERVER", default_value = "http://127.0.0.1:8080")]
+    server: String,
+    /// Bearer token.
+    #[arg(long, env = "DEMSWEEP_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+}
+
+#[derive(clap::Args)]
+struct ServeArgs {
+    /// The SQLite database file (created if missing; migrations applied at start).
+    #[arg(long)]
+    db: PathBuf,
+    /// Address to listen on (loopback unless told otherwise).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    listen: std::net::SocketAddr,
+    /// Lease duration, s: a worker silent this long loses its run.
+    #[arg(long, default_value_t = 60.0)]
+    lease_seconds: f64,
+    /// Failed attempts after which a run is failed with its last error.
+    #[arg(long, default_value_t = 3)]
+    max_attempts: i64,
+    /// Largest grid accepted.
+    #[arg(long, default_value_t = demsweep::sweep::DEFAULT_MAX_RUNS)]
+    max_runs_per_sweep: usize,
+    /// Largest JSON body, bytes.
+    #[arg(long, default_value_t = 1 << 20)]
+    max_body_bytes: usize,
+    /// Largest checkpoint upload, bytes.
+    #[arg(long, default_value_t = 1 << 30)]
+    max_checkpoint_bytes: usize,
+}
+
+#[derive(clap::Args)]
+struct WorkerArgs {
+    #[command(flatten)]
+    remote: RemoteArgs,
+    /// Solver threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Runs at a time (they share the threads).
+    #[arg(long, default_value_t = 1)]
+    slots: usize,
+    /// Name in the server's worker list (default: host-pid).
+    #[arg(long)]
+    name: Option<String>,
+    /// Seconds between heartbeats (keep well under the server's --lease-seconds).
+    #[arg(long, default_value_t = 10.0)]
+    heartbeat_every: f64,
+    /// Seconds of wall time between checkpoint uploads.
+    #[arg(long, default_value_t = 30.0)]
+    checkpoint_every: f64,
+    /// Seconds between claims while nothing is queued.
+    #[arg(long, default_value_t = 2.0)]
+    poll_every: f64,
+    /// Longest wait between reconnection attempts, s.
+    #[arg(long, default_value_t = 30.0)]
+    max_backoff: f64,
+    /// Solver steps between progress and stop checks.
+    #[arg(long, default_value_t = 200)]
+    chunk_steps: u64,
+    /// Exit after this many seconds with nothing to claim (default: never).
+    #[arg(long)]
+    idle_exit: Option<f64>,
+    #[command(flatten)]
+    cache: CacheArgs,
 }
 
 fn main() -> Result<()> {
@@ -113,7 +246,146 @@ fn main() -> Result<()> {
             grains,
             cache,
         } => with_threads(threads, |n| cmd_bench(n, steps, grains, &cache.cache())),
+        Command::Serve(args) => cmd_serve(args),
+        Command::Worker(args) => cmd_worker(args),
+        Command::Submit {
+            file,
+            recompute,
+            remote,
+        } => cmd_submit(&file, recompute, &remote),
+        Command::Status { sweep, remote } => cmd_status(sweep, &remote),
+        Command::Token {
+            command: TokenCommand::Create { db, role },
+        } => cmd_token_create(&db, &role),
+        Command::Table {
+            command:
+                TableCommand::KMu {
+                    dirs,
+                    sweep,
+                    format,
+                    remote,
+                },
+        } => match sweep {
+            Some(id) => cmd_table_k_mu_sweep(id, &format, &remote),
+            None => cmd_table_k_mu_dirs(&dirs, &format),
+        },
     }
+}
+
+// ----------------------------------------------------------------------------- service
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+fn seconds(name: &str, s: f64) -> Result<Duration> {
+    Duration::try_from_secs_f64(s)
+        .with_context(|| format!("--{name} must be a number of seconds >= 0"))
+}
+
+fn cmd_serve(a: ServeArgs) -> Result<()> {
+    let lease = seconds("lease-seconds", a.lease_seconds)?;
+    if lease.is_zero() {
+        bail!("--lease-seconds must be > 0");
+    }
+    let cfg = demsweep::api::ServerConfig {
+        db: a.db,
+        listen: a.listen,
+        lease_ms: lease.as_millis() as i64,
+        max_attempts: a.max_attempts.max(1),
+        max_runs_per_sweep: a.max_runs_per_sweep,
+        max_body_bytes: a.max_body_bytes,
+        max_checkpoint_bytes: a.max_checkpoint_bytes,
+    };
+    runtime()?.block_on(demsweep::api::serve(cfg))?;
+    Ok(())
+}
+
+fn cmd_worker(a: WorkerArgs) -> Result<()> {
+    let token = a
+        .remote
+        .token
+        .clone()
+        .context("a worker needs --token (or DEMSWEEP_TOKEN)")?;
+    let threads = a
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let cfg = demsweep::worker::WorkerConfig {
+        server: a.remote.server.clone(),
+        token,
+        threads,
+        slots: a.slots.max(1),
+        name: a.name.unwrap_or_else(demsweep::worker::default_name),
+        heartbeat_every: seconds("heartbeat-every", a.heartbeat_every)?
+            .max(Duration::from_millis(50)),
+        checkpoint_every: a.checkpoint_every,
+        poll_every: seconds("poll-every", a.poll_every)?,
+        max_backoff: seconds("max-backoff", a.max_backoff)?,
+        bed_cache: a.cache.bed_cache.clone().unwrap_or_else(default_bed_cache),
+        chunk_steps: a.chunk_steps.max(1),
+        idle_exit: a.idle_exit.map(|s| seconds("idle-exit", s)).transpose()?,
+    };
+    runtime()?.block_on(demsweep::worker::run_worker(cfg))?;
+    Ok(())
+}
+
+fn client(remote: &RemoteArgs) -> Result<demsweep::client::ApiClient> {
+    Ok(demsweep::client::ApiClient::new(
+        &remote.server,
+        remote.token.clone(),
+    )?)
+}
+
+fn cmd_submit(file: &Path, recompute: bool, remote: &RemoteArgs) -> Result<()> {
+    let text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let c = client(remote)?;
+    let id = runtime()?.block_on(demsweep::client::submit(&c, &text, recompute))?;
+    println!("{id}");
+    Ok(())
+}
+
+fn cmd_status(sweep: i64, remote: &RemoteArgs) -> Result<()> {
+    let c = client(remote)?;
+    println!(
+        "{}",
+        runtime()?.block_on(demsweep::client::status(&c, sweep))?
+    );
+    Ok(())
+}
+
+fn cmd_token_create(db: &Path, role: &str) -> Result<()> {
+    let role = demsweep::store::Role::parse(role)
+        .with_context(|| format!("--role must be submit, work or admin, not `{role}`"))?;
+    let token = runtime()?.block_on(async {
+        let store = demsweep::store::Store::open(db).await?;
+        let t = store.create_token(role).await;
+        store.close().await;
+        t
+    })?;
+    println!("{token}");
+    Ok(())
+}
+
+fn cmd_table_k_mu_sweep(sweep: i64, format: &str, remote: &RemoteArgs) -> Result<()> {
+    let c = client(remote)?;
+    let table = runtime()?.block_on(demsweep::client::k_mu_table(&c, sweep, format))?;
+    print!("{table}");
+    if !table.ends_with('\n') {
+        println!();
+    }
+    Ok(())
+}
+
+/// The run-folder form of `table k-mu` belongs to the analysis CLI (issue 3).
+fn cmd_table_k_mu_dirs(dirs: &[PathBuf], _format: &str) -> Result<()> {
+    if dirs.is_empty() {
+        bail!("table k-mu needs run folders or --sweep ID");
+    }
+    bail!("table k-mu over run folders is not available in this build; use --sweep ID")
 }
 
 /// Runs `f` on a rayon pool of `threads` (default: all cores).

@@ -1,0 +1,795 @@
+//! The service's SQLite database: every query of the service lives here (DESIGN.md §4).
+//!
+//! Only the server opens the file (WAL mode so readers never block the writer, a busy
+//! timeout so `demsweep token create` can write while the server runs, foreign keys on).
+//! Queries are runtime `sqlx::query`s, so a fresh clone builds without a database.
+//! Times are Unix milliseconds; every write that must be atomic is one statement or one
+//! transaction.
+
+use crate::sweep::{SweepRun, SweepSpec};
+use serde::Serialize;
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
+use sqlx::Row;
+use std::path::Path;
+use std::time::Duration;
+
+/// Errors of the store.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("database: {0}")]
+    Db(#[from] sqlx::Error),
+    #[error("migrations: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    #[error("{what} {id} not found")]
+    NotFound { what: &'static str, id: i64 },
+    /// The lease is not the run's current one (expired and taken over, or ended).
+    #[error("the lease is not current")]
+    LeaseNotCurrent,
+    #[error("stored JSON: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("no randomness: {0}")]
+    Random(String),
+}
+
+type Result<T> = std::result::Result<T, StoreError>;
+
+/// What a bearer token may do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// Create and read sweeps.
+    Submit,
+    /// Lease and run.
+    Work,
+    /// Everything.
+    Admin,
+}
+
+impl Role {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Submit => "submit",
+            Role::Work => "work",
+            Role::Admin => "admin",
+        }
+    }
+    pub fn parse(s: &str) -> Option<Role> {
+        match s {
+            "submit" => Some(Role::Submit),
+            "work" => Some(Role::Work),
+            "admin" => Some(Role::Admin),
+            _ => None,
+        }
+    }
+}
+
+/// Now, Unix ms.
+pub fn now_ms() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as i64)
+}
+
+fn random_hex(bytes: usize) -> Result<String> {
+    let mut buf = vec![0u8; bytes];
+    getrandom::fill(&mut buf).map_err(|e| StoreError::Random(e.to_string()))?;
+    Ok(buf.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// A sweep's row.
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct SweepRow {
+    pub id: i64,
+    pub name: String,
+    pub spec_json: String,
+    pub recompute: bool,
+    pub state: String,
+    pub created_at: i64,
+}
+
+/// Runs of a sweep by state, and the fraction of work done.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Counts {
+    pub total: i64,
+    pub queued: i64,
+    pub leased: i64,
+    pub done: i64,
+    pub failed: i64,
+    pub cancelled: i64,
+    /// Sum over leased runs of steps_done / steps_total (from heartbeats).
+    pub leased_fraction: f64,
+}
+
+/// A run's row with its result (when it has one).
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct RunRow {
+    pub id: i64,
+    pub sweep_id: i64,
+    pub idx: i64,
+    pub params_json: String,
+    pub spec_json: String,
+    pub spec_hash: String,
+    pub solver_version: String,
+    pub state: String,
+    pub attempts: i64,
+    pub failures: i64,
+    pub last_error: Option<String>,
+    pub cached: bool,
+    pub result_id: Option<i64>,
+    pub worker_id: Option<i64>,
+    pub lease_expires: Option<i64>,
+    pub depth_m: Option<f64>,
+    pub target_depth_m: Option<f64>,
+    pub steps_done: Option<i64>,
+    pub steps_total: Option<i64>,
+    pub eta_s: Option<f64>,
+    pub created_at: i64,
+    pub updated_at: i64,
+    pub metrics_json: Option<String>,
+    pub fit_json: Option<String>,
+}
+
+const RUN_COLUMNS: &str = "r.id, r.sweep_id, r.idx, r.params_json, r.spec_json, r.spec_hash, \
+    r.solver_version, r.state, r.attempts, r.failures, r.last_error, r.cached, r.result_id, \
+    r.worker_id, r.lease_expires, r.depth_m, r.target_depth_m, r.steps_done, r.steps_total, \
+    r.eta_s, r.created_at, r.updated_at, res.metrics_json, res.fit_json";
+
+/// A worker's row.
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct WorkerRow {
+    pub id: i64,
+    pub name: String,
+    pub slots: i64,
+    pub threads: i64,
+    pub first_seen: i64,
+    pub last_seen: i64,
+    /// Ids of the runs it holds leases on, comma-separated.
+    pub running: Option<String>,
+}
+
+/// A granted lease.
+#[derive(Debug, Clone, Serialize)]
+pub struct Claim {
+    pub lease: String,
+    pub run_id: i64,
+    pub sweep_id: i64,
+    pub spec_json: String,
+    pub expires_at: i64,
+    pub attempt: i64,
+    pub has_checkpoint: bool,
+}
+
+/// Progress a heartbeat carries.
+#[derive(Debug, Clone, Copy, Default, serde::Deserialize, Serialize)]
+pub struct HeartbeatProgress {
+    pub depth_m: Option<f64>,
+    pub target_depth_m: Option<f64>,
+    pub steps_done: Option<i64>,
+    pub steps_total: Option<i64>,
+    pub eta_s: Option<f64>,
+}
+
+/// What a heartbeat tells the worker.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HeartbeatAnswer {
+    Continue {
+        expires_at: i64,
+    },
+    /// The sweep was cancelled: stop the run (its lease is over).
+    Cancel,
+}
+
+/// Service-wide numbers for `/metrics`.
+#[derive(Debug, Clone, Default)]
+pub struct ServiceNumbers {
+    pub runs_by_state: Vec<(String, i64)>,
+    pub active_leases: i64,
+    pub workers_recent: i64,
+    pub workers_total: i64,
+    pub sweeps: i64,
+}
+
+/// The database.
+#[derive(Clone, Debug)]
+pub struct Store {
+    pool: SqlitePool,
+}
+
+impl Store {
+    /// Opens (creating if missing) the database file and applies the migrations.
+    pub async fn open(path: &Path) -> Result<Store> {
+        let opts = SqliteConnectOptions::new()
+            .filename(path)
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Normal)
+            .busy_timeout(Duration::from_secs(30))
+            .foreign_keys(true);
+        let pool = SqlitePoolOptions::new()
+            .max_connections(8)
+            .connect_with(opts)
+            .await?;
+        sqlx::migrate!("./migrations").run(&pool).await?;
+        Ok(Store { pool })
+    }
+
+    pub async fn close(&self) {
+        self.pool.close().await;
+    }
+
+    // ------------------------------------------------------------------ tokens
+
+    /// Creates a token of `role`; returns it in the clear (only its hash is stored).
+    pub async fn create_token(&self, role: Role) -> Result<String> {
+        let token = format!("ds_{}", random_hex(24)?);
+        sqlx::query("INSERT INTO tokens (hash, role, created_at) VALUES (?, ?, ?)")
+            .bind(crate::spec::sha256_hex(token.as_bytes()))
+            .bind(role.as_str())
+            .bind(now_ms())
+            .execute(&self.pool)
+            .await?;
+        Ok(token)
+    }
+
+    /// The role of a presented token, if it is one of ours.
+    pub async fn token_role(&self, token: &str) -> Result<Option<Role>> {
+        let row = sqlx::query("SELECT role FROM tokens WHERE hash = ?")
+            .bind(crate::spec::sha256_hex(token.as_bytes()))
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.and_then(|r| Role::parse(r.get::<String, _>(0).as_str())))
+    }
+
+    // ------------------------------------------------------------------ sweeps
+
+    /// Stores a sweep and its runs in one transaction. Runs whose identity already has a
+    /// result are stored done (from the cache) unless the sweep asks to recompute.
+    /// Returns the sweep id and how many runs were answered from the cache.
+    pub async fn create_sweep(&self, spec: &SweepSpec, runs: &[SweepRun]) -> Result<(i64, usize)> {
+        let now = now_ms();
+        let mut tx = self.pool.begin().await?;
+        let sweep_id: i64 = sqlx::query(
+            "INSERT INTO sweeps (name, spec_json, recompute, state, created_at) \
+             VALUES (?, ?, ?, 'active', ?) RETURNING id",
+        )
+        .bind(&spec.name)
+        .bind(serde_json::to_string(spec)?)
+        .bind(spec.recompute)
+        .bind(now)
+        .fetch_one(&mut *tx)
+        .await?
+        .get(0);
+        let mut cached = 0;
+        for run in runs {
+            let (hash, solver) = run.identity();
+            let result_id: Option<i64> = if spec.recompute {
+                None
+            } else {
+                sqlx::query(
+                    "SELECT id FROM results WHERE spec_hash = ? AND solver_version = ? \
+                     ORDER BY id DESC LIMIT 1",
+                )
+                .bind(&hash)
+                .bind(solver)
+                .fetch_optional(&mut *tx)
+                .await?
+                .map(|r| r.get(0))
+            };
+            cached += usize::from(result_id.is_some());
+            sqlx::query(
+                "INSERT INTO runs (sweep_id, idx, params_json, spec_json, spec_hash, \
+                 solver_version, state, cached, result_id, created_at, updated_at) \
+                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            )
+            .bind(sweep_id)
+            .bind(run.index as i64)
+            .bind(serde_json::to_string(&run.params)?)
+            .bind(run.spec.canonical_json())
+            .bind(&hash)
+            .bind(solver)
+            .bind(if result_id.is_some() {
+                "done"
+            } else {
+                "queued"
+            })
+            .bind(result_id.is_some())
+            .bind(result_id)
+            .bind(now)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        }
+        tx.commit().await?;
+        Ok((sweep_id, cached))
+    }
+
+    /// Sweeps, newest first, and the total count.
+    pub async fn list_sweeps(&self, limit: i64, offset: i64) -> Result<(Vec<SweepRow>, i64)> {
+        let rows = sqlx::query_as::<_, SweepRow>(
+            "SELECT id, name, spec_json, recompute, state, created_at FROM sweeps \
+             ORDER BY id DESC LIMIT ? OFFSET ?",
+        )
+        .bind(limit)
+        .bind(offset)
+        .fetch_all(&self.pool)
+        .await?;
+        let total: i64 = sqlx::query("SELECT count(*) FROM sweeps")
+            .fetch_one(&self.pool)
+            .await?
+            .get(0);
+        Ok((rows, total))
+    }
+
+    pub async fn get_sweep(&self, id: i64) -> Result<SweepRow> {
+        sqlx::query_as::<_, SweepRow>(
+            "SELECT id, name, spec_json, recompute, state, created_at FROM sweeps WHERE id = ?",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or(StoreError::NotFound { what: "sweep", id })
+    }
+
+    pub async fn sweep_counts(&self, id: i64) -> Result<Counts> {
+        let rows = sqlx::query(
+            "SELECT state, count(*), coalesce(sum(CASE WHEN state = 'leased' AND steps_total > 0 \
+             THEN min(1.0, CAST(steps_done AS REAL) / steps_total) ELSE 0 END), 0.0) \
+             FROM runs WHERE sweep_id = ? GROUP BY state",
+        )
+        .bind(id)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut c = Counts::default();
+        for r in rows {
+            let state: String = r.get(0);
+            let n: i64 = r.get(1);
+            c.total += n;
+            match state.as_str() {
+                "queued" => c.queued = n,
+                "leased" => {
+                    c.leased = n;
+                    c.leased_fraction = r.get(2);
+                }
+                "done" => c.done = n,
+                "failed" => c.failed = n,
+                _ => c.cancelled = n,
+            }
+        }
+        Ok(c)
+    }
+
+    /// Cancels a sweep: its queued runs (and leased runs whose lease already expired) are
+    /// cancelled now; live leases learn it on their next heartbeat.
+    pub async fn cancel_sweep(&self, id: i64) -> Result<u64> {
+        let now = now_ms();
+        let mut tx = self.pool.begin().await?;
+        let n = sqlx::query("UPDATE sweeps SET state = 'cancelled' WHERE id = ?")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+        if n == 0 {
+            return Err(StoreError::NotFound { what: "sweep", id });
+        }
+        let cancelled = sqlx::query(
+            "UPDATE runs SET state = 'cancelled', lease_token = NULL, lease_expires = NULL, \
+             updated_at = ? WHERE sweep_id = ? AND (state = 'queued' \
+             OR (state = 'leased' AND lease_expires < ?))",
+        )
+        .bind(now)
+        .bind(id)
+        .bind(now)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        tx.commit().await?;
+        Ok(cancelled)
+    }
+
+    // ------------------------------------------------------------------ runs
+
+    /// A sweep's runs in grid order, optionally of one state.
+    pub async fn list_runs(&self, sweep_id: i64, state: Option<&str>) -> Result<Vec<RunRow>> {
+        let sql = format!(
+            "SELECT {RUN_COLUMNS} FROM runs r LEFT JOIN results res ON res.id = r.result_id \
+             WHERE r.sweep_id = ? AND (? IS NULL OR r.state = ?) ORDER BY r.idx"
+        );
+        Ok(sqlx::query_as::<_, RunRow>(&sql)
+            .bind(sweep_id)
+            .bind(state)
+            .bind(state)
+            .fetch_all(&self.pool)
+            .await?)
+    }
+
+    pub async fn get_run(&self, id: i64) -> Result<RunRow> {
+        let sql = format!(
+            "SELECT {RUN_COLUMNS} FROM runs r LEFT JOIN results res ON res.id = r.result_id \
+             WHERE r.id = ?"
+        );
+        sqlx::query_as::<_, RunRow>(&sql)
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or(StoreError::NotFound { what: "run", id })
+    }
+
+    /// The CSV curve of a run, when it has a result.
+    pub async fn run_curve(&self, id: i64) -> Result<Option<String>> {
+        let row = sqlx::query(
+            "SELECT c.csv FROM runs r JOIN curves c ON c.result_id = r.result_id WHERE r.id = ?",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(row.map(|r| r.get(0)))
+    }
+
+    // ------------------------------------------------------------------ workers
+
+    /// Registers a worker (or refreshes it) by name; returns its id.
+    pub async fn touch_worker(&self, name: &str, slots: i64, threads: i64) -> Result<i64> {
+        let now = now_ms();
+        let id: i64 = sqlx::query(
+            "INSERT INTO workers (name, slots, threads, first_seen, last_seen) \
+             VALUES (?, ?, ?, ?, ?) ON CONFLICT (name) DO UPDATE SET \
+             slots = excluded.slots, threads = excluded.threads, last_seen = excluded.last_seen \
+             RETURNING id",
+        )
+        .bind(name)
+        .bind(slots)
+        .bind(threads)
+        .bind(now)
+        .bind(now)
+        .fetch_one(&self.pool)
+        .await?
+        .get(0);
+        Ok(id)
+    }
+
+    pub async fn list_workers(&self) -> Result<Vec<WorkerRow>> {
+        Ok(sqlx::query_as::<_, WorkerRow>(
+            "SELECT w.id, w.name, w.slots, w.threads, w.first_seen, w.last_seen, \
+             (SELECT group_concat(r.id) FROM runs r WHERE r.worker_id = w.id \
+              AND r.state = 'leased') AS running FROM workers w ORDER BY w.last_seen DESC",
+        )
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    // ------------------------------------------------------------------ leases
+
+    /// Claims one run — queued, or leased under an expired lease — in one atomic UPDATE.
+    pub async fn claim(&self, worker_id: i64, lease_ms: i64) -> Result<Option<Claim>> {
+        let now = now_ms();
+        let token = random_hex(16)?;
+        let expires = now + lease_ms;
+        let mut tx = self.pool.begin().await?;
+        let row = sqlx::query(
+            "UPDATE runs SET state = 'leased', lease_token = ?1, lease_expires = ?2, \
+             worker_id = ?3, attempts = attempts + 1, updated_at = ?4 \
+             WHERE id = (SELECT r.id FROM runs r JOIN sweeps s ON s.id = r.sweep_id \
+                         WHERE s.state = 'active' AND (r.state = 'queued' \
+                         OR (r.state = 'leased' AND r.lease_expires < ?4)) \
+                         ORDER BY r.id LIMIT 1) \
+             RETURNING id, sweep_id, spec_json, attempts",
+        )
+        .bind(&token)
+        .bind(expires)
+        .bind(worker_id)
+        .bind(now)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(row) = row else {
+            tx.commit().await?;
+            return Ok(None);
+        };
+        let run_id: i64 = row.get(0);
+        sqlx::query(
+            "UPDATE leases SET ended_at = ?, outcome = 'expired' \
+             WHERE run_id = ? AND ended_at IS NULL",
+        )
+        .bind(now)
+        .bind(run_id)
+        .execute(&mut *tx)
+        .await?;
+        sqlx::query(
+            "INSERT INTO leases (token, run_id, worker_id, granted_at) VALUES (?, ?, ?, ?)",
+        )
+        .bind(&token)
+        .bind(run_id)
+        .bind(worker_id)
+        .bind(now)
+        .execute(&mut *tx)
+        .await?;
+        let has_checkpoint = sqlx::query("SELECT 1 FROM checkpoints WHERE run_id = ?")
+            .bind(run_id)
+            .fetch_optional(&mut *tx)
+            .await?
+            .is_some();
+        tx.commit().await?;
+        Ok(Some(Claim {
+            lease: token,
+            run_id,
+            sweep_id: row.get(1),
+            spec_json: row.get(2),
+            expires_at: expires,
+            attempt: row.get(3),
+            has_checkpoint,
+        }))
+    }
+
+    /// The run and its spec under a current lease.
+    pub async fn lease_run(&self, lease: &str) -> Result<(i64, String)> {
+        let row = sqlx::query(
+            "SELECT id, spec_json FROM runs WHERE lease_token = ? AND state = 'leased'",
+        )
+        .bind(lease)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or(StoreError::LeaseNotCurrent)?;
+        Ok((row.get(0), row.get(1)))
+    }
+
+    /// Records progress and extends the lease; tells the worker to stop when the sweep was
+    /// cancelled (and ends the lease then).
+    pub async fn heartbeat(
+        &self,
+        lease: &str,
+        p: &HeartbeatProgress,
+        lease_ms: i64,
+    ) -> Result<HeartbeatAnswer> {
+        let now = now_ms();
+        let expires = now + lease_ms;
+        let mut tx = self.pool.begin().await?;
+        let row = sqlx::query(
+            "UPDATE runs SET lease_expires = ?, depth_m = coalesce(?, depth_m), \
+             target_depth_m = coalesce(?, target_depth_m), steps_done = coalesce(?, steps_done), \
+             steps_total = coalesce(?, steps_total), eta_s = ?, updated_at = ? \
+             WHERE lease_token = ? AND state = 'leased' RETURNING id, sweep_id, worker_id",
+        )
+        .bind(expires)
+        .bind(p.depth_m)
+        .bind(p.target_depth_m)
+        .bind(p.steps_done)
+        .bind(p.steps_total)
+        .bind(p.eta_s)
+        .bind(now)
+        .bind(lease)
+        .fetch_optional(&mut *tx)
+        .await?
+        .ok_or(StoreError::LeaseNotCurrent)?;
+        let run_id: i64 = row.get(0);
+        let sweep_id: i64 = row.get(1);
+        let worker_id: Option<i64> = row.get(2);
+        sqlx::query("UPDATE workers SET last_seen = ? WHERE id = ?")
+            .bind(now)
+            .bind(worker_id)
+            .execute(&mut *tx)
+            .await?;
+        let state: String = sqlx::query("SELECT state FROM sweeps WHERE id = ?")
+            .bind(sweep_id)
+            .fetch_one(&mut *tx)
+            .await?
+            .get(0);
+        let answer = if state == "cancelled" {
+            sqlx::query(
+                "UPDATE runs SET state = 'cancelled', lease_token = NULL, lease_expires = NULL \
+                 WHERE id = ?",
+            )
+            .bind(run_id)
+            .execute(&mut *tx)
+            .await?;
+            end_lease(&mut tx, lease, "cancelled", now).await?;
+            HeartbeatAnswer::Cancel
+        } else {
+            HeartbeatAnswer::Continue {
+                expires_at: expires,
+            }
+        };
+        tx.commit().await?;
+        Ok(answer)
+    }
+
+    /// Stores the run's latest checkpoint (replacing the previous one).
+    pub async fn put_checkpoint(&self, lease: &str, data: &[u8], steps_done: i64) -> Result<()> {
+        let n = sqlx::query(
+            "INSERT INTO checkpoints (run_id, data, steps_done, created_at) \
+             SELECT id, ?, ?, ? FROM runs WHERE lease_token = ? AND state = 'leased' \
+             ON CONFLICT (run_id) DO UPDATE SET data = excluded.data, \
+             steps_done = excluded.steps_done, created_at = excluded.created_at",
+        )
+        .bind(data)
+        .bind(steps_done)
+        .bind(now_ms())
+        .bind(lease)
+        .execute(&self.pool)
+        .await?
+        .rows_affected();
+        if n == 0 {
+            return Err(StoreError::LeaseNotCurrent);
+        }
+        Ok(())
+    }
+
+    /// The checkpoint of the run under a current lease, if one was uploaded.
+    pub async fn get_checkpoint(&self, lease: &str) -> Result<Option<Vec<u8>>> {
+        self.lease_run(lease).await?;
+        let row = sqlx::query(
+            "SELECT c.data FROM checkpoints c JOIN runs r ON r.id = c.run_id \
+             WHERE r.lease_token = ? AND r.state = 'leased'",
+        )
+        .bind(lease)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(row.map(|r| r.get(0)))
+    }
+
+    /// Stores the result of the run under `lease`, marks the run done, and answers every
+    /// queued run of the same identity (in sweeps that do not recompute) from it.
+    /// Refused with [`StoreError::LeaseNotCurrent`] unless the lease is the current one.
+    pub async fn complete(
+        &self,
+        lease: &str,
+        metrics_json: &str,
+        fit_json: &str,
+        curve_csv: &str,
+    ) -> Result<i64> {
+        let now = now_ms();
+        let mut tx = self.pool.begin().await?;
+        let row = sqlx::query(
+            "UPDATE runs SET state = 'done', lease_token = NULL, lease_expires = NULL, \
+             eta_s = 0, steps_done = steps_total, updated_at = ? \
+             WHERE lease_token = ? AND state = 'leased' RETURNING id, spec_hash, solver_version",
+        )
+        .bind(now)
+        .bind(lease)
+        .fetch_optional(&mut *tx)
+        .await?
+        .ok_or(StoreError::LeaseNotCurrent)?;
+        let run_id: i64 = row.get(0);
+        let hash: String = row.get(1);
+        let solver: String = row.get(2);
+        let result_id: i64 = sqlx::query(
+            "INSERT INTO results (spec_hash, solver_version, metrics_json, fit_json, created_at) \
+             VALUES (?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(&hash)
+        .bind(&solver)
+        .bind(metrics_json)
+        .bind(fit_json)
+        .bind(now)
+        .fetch_one(&mut *tx)
+        .await?
+        .get(0);
+        sqlx::query("INSERT INTO curves (result_id, csv) VALUES (?, ?)")
+            .bind(result_id)
+            .bind(curve_csv)
+            .execute(&mut *tx)
+            .await?;
+        sqlx::query("UPDATE runs SET result_id = ? WHERE id = ?")
+            .bind(result_id)
+            .bind(run_id)
+            .execute(&mut *tx)
+            .await?;
+        sqlx::query(
+            "UPDATE runs SET state = 'done', cached = 1, result_id = ?, updated_at = ? \
+             WHERE spec_hash = ? AND solver_version = ? AND state = 'queued' \
+             AND sweep_id IN (SELECT id FROM sweeps WHERE recompute = 0 AND state = 'active')",
+        )
+        .bind(result_id)
+        .bind(now)
+        .bind(&hash)
+        .bind(&solver)
+        .execute(&mut *tx)
+        .await?;
+        sqlx::query("DELETE FROM checkpoints WHERE run_id = ?")
+            .bind(run_id)
+            .execute(&mut *tx)
+            .await?;
+        end_lease(&mut tx, lease, "done", now).await?;
+        tx.commit().await?;
+        Ok(result_id)
+    }
+
+    /// Records a failed attempt: the run is queued again, or failed with this error once it
+    /// has failed `max_attempts` times. Returns the run's new state.
+    pub async fn fail(&self, lease: &str, error: &str, max_attempts: i64) -> Result<String> {
+        let now = now_ms();
+        let mut tx = self.pool.begin().await?;
+        let row = sqlx::query(
+            "UPDATE runs SET failures = failures + 1, last_error = ?, \
+             state = CASE WHEN failures + 1 >= ? THEN 'failed' ELSE 'queued' END, \
+             lease_token = NULL, lease_expires = NULL, updated_at = ? \
+             WHERE lease_token = ? AND state = 'leased' RETURNING state",
+        )
+        .bind(error)
+        .bind(max_attempts)
+        .bind(now)
+        .bind(lease)
+        .fetch_optional(&mut *tx)
+        .await?
+        .ok_or(StoreError::LeaseNotCurrent)?;
+        end_lease(&mut tx, lease, "failed", now).await?;
+        tx.commit().await?;
+        Ok(row.get(0))
+    }
+
+    /// Gives a lease back (a worker shutting down): the run is queued again, keeping its
+    /// checkpoint, without counting a failure.
+    pub async fn release(&self, lease: &str) -> Result<()> {
+        let now = now_ms();
+        let mut tx = self.pool.begin().await?;
+        sqlx::query(
+            "UPDATE runs SET state = 'queued', lease_token = NULL, lease_expires = NULL, \
+             updated_at = ? WHERE lease_token = ? AND state = 'leased' RETURNING id",
+        )
+        .bind(now)
+        .bind(lease)
+        .fetch_optional(&mut *tx)
+        .await?
+        .ok_or(StoreError::LeaseNotCurrent)?;
+        end_lease(&mut tx, lease, "released", now).await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    // ------------------------------------------------------------------ service numbers
+
+    pub async fn numbers(&self, recent_ms: i64) -> Result<ServiceNumbers> {
+        let now = now_ms();
+        let runs_by_state = sqlx::query("SELECT state, count(*) FROM runs GROUP BY state")
+            .fetch_all(&self.pool)
+            .await?
+            .into_iter()
+            .map(|r| (r.get::<String, _>(0), r.get::<i64, _>(1)))
+            .collect();
+        let one = |sql: &'static str| {
+            let pool = self.pool.clone();
+            async move {
+                let v: i64 = sqlx::query(sql)
+                    .bind(now)
+                    .bind(now - recent_ms)
+                    .fetch_one(&pool)
+                    .await?
+                    .get(0);
+                Ok::<i64, StoreError>(v)
+            }
+        };
+        Ok(ServiceNumbers {
+            runs_by_state,
+            active_leases: one(
+                "SELECT count(*) FROM runs WHERE state = 'leased' AND lease_expires >= ?1 \
+                 AND ?2 IS NOT NULL",
+            )
+            .await?,
+            workers_recent: one(
+                "SELECT count(*) FROM workers WHERE ?1 IS NOT NULL AND last_seen >= ?2",
+            )
+            .await?,
+            workers_total: one(
+                "SELECT count(*) FROM workers WHERE ?1 IS NOT NULL AND ?2 IS NOT NULL",
+            )
+            .await?,
+            sweeps: one("SELECT count(*) FROM sweeps WHERE ?1 IS NOT NULL AND ?2 IS NOT NULL")
+                .await?,
+        })
+    }
+}
+
+async fn end_lease(
+    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+    lease: &str,
+    outcome: &str,
+    now: i64,
+) -> Result<()> {
+    sqlx::query("UPDATE leases SET ended_at = ?, outcome = ? WHERE token = ?")
+        .bind(now)
+        .bind(outcome)
+        .bind(lease)
+        .execute(&mut **tx)
+        .await?;
+    Ok(())
+}

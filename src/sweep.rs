@@ -1,0 +1,297 @@
+//! Sweeps: a base run spec plus a grid of dotted field paths, expanded as a Cartesian
+//! product into validated [`RunSpec`]s (DESIGN.md §2, "The run spec").
+//!
+//! A sweep is checked whole before anything is queued: every grid value is tried on its own
+//! against the base (so an error names `grid."material.friction_pp"[2]`), then every
+//! combination is built with [`RunSpec::from_raw`] (whose rules are the solver's).
+//! Unknown fields are refused by the run spec's `deny_unknown_fields`; the error names the
+//! path through [`serde_path_to_error`].
+
+use crate::dem::SOLVER_VERSION;
+use crate::spec::{RawRunSpec, RunSpec, SpecError};
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+use std::collections::BTreeMap;
+
+/// Default of `--max-runs-per-sweep`: larger grids are refused before anything is queued.
+pub const DEFAULT_MAX_RUNS: usize = 10_000;
+
+/// A sweep as users post it (TOML file or JSON body; the same type).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepSpec {
+    /// A label for people; not unique.
+    pub name: String,
+    /// A partial run spec (as in a run's TOML); missing fields take the run spec's defaults.
+    #[serde(default = "empty_object")]
+    pub base: Value,
+    /// Dotted field path → the values it takes. Keys expand in sorted order, the last key
+    /// varying fastest, so the run order is a function of the spec alone.
+    #[serde(default)]
+    pub grid: BTreeMap<String, Vec<Value>>,
+    /// Simulate again even when a run's parameter hash already has a result.
+    #[serde(default)]
+    pub recompute: bool,
+}
+
+fn empty_object() -> Value {
+    Value::Object(Map::new())
+}
+
+/// A sweep that breaks a rule: the field (a dotted path, `grid."path"[i]` for a grid value)
+/// and the rule.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field}: {rule}")]
+pub struct SweepError {
+    pub field: String,
+    pub rule: String,
+}
+
+impl SweepError {
+    fn new(field: impl Into<String>, rule: impl Into<String>) -> Self {
+        SweepError {
+            field: field.into(),
+            rule: rule.into(),
+        }
+    }
+}
+
+/// One run of an expanded sweep.
+#[derive(Debug, Clone)]
+pub struct SweepRun {
+    /// Position in the Cartesian product (0-based).
+    pub index: usize,
+    /// The grid point: dotted path → value.
+    pub params: BTreeMap<String, Value>,
+    pub spec: RunSpec,
+}
+
+impl SweepRun {
+    /// The run's identity for the result cache: the canonical spec hash and the solver.
+    pub fn identity(&self) -> (String, &'static str) {
+        (self.spec.hash(), SOLVER_VERSION)
+    }
+}
+
+impl SweepSpec {
+    /// Parses a TOML sweep file (`demsweep submit jobs/x.toml`).
+    pub fn from_toml(text: &str) -> Result<Self, SweepError> {
+        let de = toml::Deserializer::new(text);
+        serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            SweepError::new(
+                if path == "." { "sweep" } else { &path },
+                e.inner().message(),
+            )
+        })
+    }
+
+    /// Parses a JSON body (`POST /api/v1/sweeps`).
+    pub fn from_json(text: &str) -> Result<Self, SweepError> {
+        let mut de = serde_json::Deserializer::from_str(text);
+        serde_path_to_error::deserialize(&mut de).map_err(|e| {
+            let path = e.path().to_string();
+            SweepError::new(
+                if path == "." { "sweep" } else { &path },
+                e.inner().to_string(),
+            )
+        })
+    }
+
+    /// Number of runs of the grid (product of the value counts; 1 for an empty grid).
+    pub fn run_count(&self) -> usize {
+        self.grid
+            .values()
+            .fold(1usize, |n, v| n.saturating_mul(v.len()))
+    }
+
+    /// Checks the whole sweep and expands it; nothing is returned unless every run is valid.
+    pub fn expand(&self, max_runs: usize) -> Result<Vec<SweepRun>, SweepError> {
+        if self.name.trim().is_empty() {
+            return Err(SweepError::new("name", "must not be empty"));
+        }
+        if !self.base.is_object() {
+            return Err(SweepError::new(
+                "base",
+                "must be a table of run-spec fields",
+            ));
+        }
+        // The base alone must be a valid run spec.
+        raw_from_value(&self.base, |path| format!("base.{path}"))?;
+        for (key, values) in &self.grid {
+            if key.split('.').any(str::is_empty) {
+                return Err(SweepError::new(
+                    format!("grid.\"{key}\""),
+                    "must be a dotted field path such as material.friction_pp",
+                ));
+            }
+            if values.is_empty() {
+                return Err(SweepError::new(
+                    format!("grid.\"{key}\""),
+                    "must list at least one value",
+                ));
+            }
+        }
+        let n = self.run_count();
+        if n > max_runs {
+            return Err(SweepError::new(
+                "grid",
+                format!("the grid has {n} runs, more than the limit of {max_runs}"),
+            ));
+        }
+        // Each grid value on its own, so that its own errors name it.
+        for (key, values) in &self.grid {
+            for (i, v) in values.iter().enumerate() {
+                let field = format!("grid.\"{key}\"[{i}]");
+                let mut doc = self.base.clone();
+                set_path(&mut doc, key, v.clone()).map_err(|rule| SweepError::new(&field, rule))?;
+                let raw = raw_from_value(&doc, |p| format!("{field} ({p})"))?;
+                if let Err(e) = RunSpec::from_raw(raw) {
+                    if e.field() == Some(key.as_str()) {
+                        return Err(SweepError::new(field, rule_of(&e)));
+                    }
+                }
+            }
+        }
+        // Every combination.
+        let keys: Vec<&String> = self.grid.keys().collect();
+        let mut runs = Vec::with_capacity(n);
+        for index in 0..n {
+            let mut rem = index;
+            let mut choice = vec![0usize; keys.len()];
+            for (k, key) in keys.iter().enumerate().rev() {
+                let len = self.grid[*key].len();
+                choice[k] = rem % len;
+                rem /= len;
+            }
+            let mut doc = self.base.clone();
+            let mut params = BTreeMap::new();
+            for (k, key) in keys.iter().enumerate() {
+                let v = self.grid[*key][choice[k]].clone();
+                set_path(&mut doc, key, v.clone())
+                    .map_err(|rule| SweepError::new(format!("grid.\"{key}\""), rule))?;
+                params.insert((*key).clone(), v);
+            }
+            let raw = raw_from_value(&doc, |p| format!("run {index} ({p})"))?;
+            let spec = RunSpec::from_raw(raw).map_err(|e| {
+                let field = e.field().unwrap_or("");
+                let name = match keys.iter().position(|k| k.as_str() == field) {
+                    Some(k) => format!("grid.\"{field}\"[{}]", choice[k]),
+                    None => format!("base.{field}"),
+                };
+                SweepError::new(
+                    name,
+                    format!("{} (in run {index}: {})", rule_of(&e), describe(&params)),
+                )
+            })?;
+            runs.push(SweepRun {
+                index,
+                params,
+                spec,
+            });
+        }
+        Ok(runs)
+    }
+}
+
+fn rule_of(e: &SpecError) -> String {
+    match e {
+        SpecError::Rule { rule, .. } => rule.clone(),
+        SpecError::Parse(m) => m.clone(),
+    }
+}
+
+fn describe(params: &BTreeMap<String, Value>) -> String {
+    params
+        .iter()
+        .map(|(k, v)| format!("{k} = {v}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Deserialises a run spec from JSON, naming the offending path on failure.
+fn raw_from_value(doc: &Value, name: impl Fn(&str) -> String) -> Result<RawRunSpec, SweepError> {
+    serde_path_to_error::deserialize::<_, RawRunSpec>(doc).map_err(|e| {
+        let path = e.path().to_string();
+        let mut rule = e.inner().to_string();
+        if rule.starts_with("invalid type: null") {
+            // TOML's nan/inf arrive here as null: JSON numbers cannot hold them.
+            rule = "must be a finite number".into();
+        }
+        SweepError::new(name(&path), rule)
+    })
+}
+
+/// Sets `doc[a][b]… = value` for the dotted `path`, creating tables on the way.
+fn set_path(doc: &mut Value, path: &str, value: Value) -> Result<(), String> {
+    let mut cur = doc;
+    let parts: Vec<&str> = path.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let Value::Object(map) = cur else {
+            return Err(format!(
+                "`{}` is not a table, cannot hold `{part}`",
+                parts[..i].join(".")
+            ));
+        };
+        if i + 1 == parts.len() {
+            map.insert((*part).to_string(), value);
+            return Ok(());
+        }
+        cur = map
+            .entry((*part).to_string())
+            .or_insert_with(|| Value::Object(Map::new()));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const BASE: &str = r#"
+name = "t"
+[base]
+bed = { width = 0.026, length = 0.026, height = 0.022 }
+intruder = { radius = 0.0045, height = 0.008, velocity = 0.05 }
+[grid]
+"material.friction_pp" = [0.1, 0.2, 0.3]
+"bed.seed" = [1, 2]
+"#;
+
+    #[test]
+    fn expands_in_a_fixed_order() {
+        let s = SweepSpec::from_toml(BASE).unwrap();
+        let runs = s.expand(100).unwrap();
+        assert_eq!(runs.len(), 6);
+        // keys sorted: bed.seed, material.friction_pp (fastest)
+        assert_eq!(runs[1].spec.material.friction_pp.get(), 0.2);
+        assert_eq!(runs[3].spec.bed.seed, 2);
+        assert_eq!(runs[0].spec.bed.width, 0.026);
+    }
+
+    #[test]
+    fn bad_value_names_the_grid_entry() {
+        let s = SweepSpec::from_toml(&BASE.replace("0.3]", "-0.3]")).unwrap();
+        let e = s.expand(100).unwrap_err();
+        assert_eq!(e.field, "grid.\"material.friction_pp\"[2]");
+        assert!(e.rule.contains(">= 0"), "{e}");
+    }
+
+    #[test]
+    fn unknown_path_and_grid_size() {
+        let s = SweepSpec::from_toml(&BASE.replace("friction_pp", "frction_pp")).unwrap();
+        let e = s.expand(100).unwrap_err();
+        assert!(e.to_string().contains("frction_pp"), "{e}");
+        let e = SweepSpec::from_toml(BASE).unwrap().expand(5).unwrap_err();
+        assert_eq!(e.field, "grid");
+    }
+
+    #[test]
+    fn json_and_toml_agree() {
+        let t = SweepSpec::from_toml(BASE).unwrap();
+        let j = SweepSpec::from_json(&serde_json::to_string(&t).unwrap()).unwrap();
+        assert_eq!(t, j);
+        let e = SweepSpec::from_json(r#"{"name":"x","bogus":1}"#).unwrap_err();
+        assert!(e.to_string().contains("bogus"), "{e}");
+    }
+}
