@@ -273,8 +273,11 @@ async fn read_body(body: Body, limit: usize) -> ApiResult<axum::body::Bytes> {
 }
 
 async fn read_json<T: serde::de::DeserializeOwned>(body: Body, limit: usize) -> ApiResult<T> {
-    let bytes = read_body(body, limit).await?;
-    let mut de = serde_json::Deserializer::from_slice(&bytes);
+    parse_json(&read_body(body, limit).await?)
+}
+
+fn parse_json<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> ApiResult<T> {
+    let mut de = serde_json::Deserializer::from_slice(bytes);
     serde_path_to_error::deserialize(&mut de).map_err(|e| {
         let path = e.path().to_string();
         bad(
@@ -867,9 +870,10 @@ async fn complete(
     body: Body,
 ) -> ApiResult<Json<Value>> {
     require(&st, &headers, Role::Work).await?;
-    let b: CompleteBody = read_json(body, st.cfg.max_body_bytes).await?;
-    // Refuse stale leases before spending time on the fit.
+    let bytes = read_body(body, st.cfg.max_body_bytes).await?;
+    // A stale lease is refused whatever it sends, before any time goes into the fit.
     let (run_id, spec_json) = st.store.lease_run(&lease).await?;
+    let b: CompleteBody = parse_json(&bytes)?;
     let curve = Curve::from_csv(&b.curve_csv).map_err(|e| bad("curve_csv", e.to_string()))?;
     let spec = RunSpec::from_json(&spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
     if b.record.metrics.spec_hash != spec.hash() {

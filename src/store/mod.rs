@@ -239,7 +239,10 @@ impl Store {
             .bind(crate::spec::sha256_hex(token.as_bytes()))
             .fetch_optional(&self.pool)
             .await?;
-        Ok(row.and_then(|r| Role::parse(r.get::<String, _>(0).as_str())))
+        match row {
+            Some(r) => Ok(Role::parse(r.try_get::<String, _>(0)?.as_str())),
+            None => Ok(None),
+        }
     }
 
     // ------------------------------------------------------------------ sweeps
@@ -260,7 +263,7 @@ impl Store {
         .bind(now)
         .fetch_one(&mut *tx)
         .await?
-        .get(0);
+        .try_get(0)?;
         let mut cached = 0;
         for run in runs {
             let (hash, solver) = run.identity();
@@ -275,7 +278,8 @@ impl Store {
                 .bind(solver)
                 .fetch_optional(&mut *tx)
                 .await?
-                .map(|r| r.get(0))
+                .map(|r| r.try_get(0))
+                .transpose()?
             };
             cached += usize::from(result_id.is_some());
             sqlx::query(
@@ -318,7 +322,7 @@ impl Store {
         let total: i64 = sqlx::query("SELECT count(*) FROM sweeps")
             .fetch_one(&self.pool)
             .await?
-            .get(0);
+            .try_get(0)?;
         Ok((rows, total))
     }
 
@@ -335,7 +339,7 @@ impl Store {
     pub async fn sweep_counts(&self, id: i64) -> Result<Counts> {
         let rows = sqlx::query(
             "SELECT state, count(*), coalesce(sum(CASE WHEN state = 'leased' AND steps_total > 0 \
-             THEN min(1.0, CAST(steps_done AS REAL) / steps_total) ELSE 0 END), 0.0) \
+             THEN min(1.0, CAST(steps_done AS REAL) / steps_total) ELSE 0.0 END), 0.0) \
              FROM runs WHERE sweep_id = ? GROUP BY state",
         )
         .bind(id)
@@ -343,14 +347,14 @@ impl Store {
         .await?;
         let mut c = Counts::default();
         for r in rows {
-            let state: String = r.get(0);
-            let n: i64 = r.get(1);
+            let state: String = r.try_get(0)?;
+            let n: i64 = r.try_get(1)?;
             c.total += n;
             match state.as_str() {
                 "queued" => c.queued = n,
                 "leased" => {
                     c.leased = n;
-                    c.leased_fraction = r.get(2);
+                    c.leased_fraction = r.try_get(2)?;
                 }
                 "done" => c.done = n,
                 "failed" => c.failed = n,
@@ -424,7 +428,7 @@ impl Store {
         .bind(id)
         .fetch_optional(&self.pool)
         .await?;
-        Ok(row.map(|r| r.get(0)))
+        Ok(row.map(|r| r.try_get(0)).transpose()?)
     }
 
     // ------------------------------------------------------------------ workers
@@ -445,7 +449,7 @@ impl Store {
         .bind(now)
         .fetch_one(&self.pool)
         .await?
-        .get(0);
+        .try_get(0)?;
         Ok(id)
     }
 
@@ -486,7 +490,7 @@ impl Store {
             tx.commit().await?;
             return Ok(None);
         };
-        let run_id: i64 = row.get(0);
+        let run_id: i64 = row.try_get(0)?;
         sqlx::query(
             "UPDATE leases SET ended_at = ?, outcome = 'expired' \
              WHERE run_id = ? AND ended_at IS NULL",
@@ -513,10 +517,10 @@ impl Store {
         Ok(Some(Claim {
             lease: token,
             run_id,
-            sweep_id: row.get(1),
-            spec_json: row.get(2),
+            sweep_id: row.try_get(1)?,
+            spec_json: row.try_get(2)?,
             expires_at: expires,
-            attempt: row.get(3),
+            attempt: row.try_get(3)?,
             has_checkpoint,
         }))
     }
@@ -530,7 +534,7 @@ impl Store {
         .fetch_optional(&self.pool)
         .await?
         .ok_or(StoreError::LeaseNotCurrent)?;
-        Ok((row.get(0), row.get(1)))
+        Ok((row.try_get(0)?, row.try_get(1)?))
     }
 
     /// Records progress and extends the lease; tells the worker to stop when the sweep was
@@ -561,9 +565,9 @@ impl Store {
         .fetch_optional(&mut *tx)
         .await?
         .ok_or(StoreError::LeaseNotCurrent)?;
-        let run_id: i64 = row.get(0);
-        let sweep_id: i64 = row.get(1);
-        let worker_id: Option<i64> = row.get(2);
+        let run_id: i64 = row.try_get(0)?;
+        let sweep_id: i64 = row.try_get(1)?;
+        let worker_id: Option<i64> = row.try_get(2)?;
         sqlx::query("UPDATE workers SET last_seen = ? WHERE id = ?")
             .bind(now)
             .bind(worker_id)
@@ -573,7 +577,7 @@ impl Store {
             .bind(sweep_id)
             .fetch_one(&mut *tx)
             .await?
-            .get(0);
+            .try_get(0)?;
         let answer = if state == "cancelled" {
             sqlx::query(
                 "UPDATE runs SET state = 'cancelled', lease_token = NULL, lease_expires = NULL \
@@ -624,7 +628,7 @@ impl Store {
         .bind(lease)
         .fetch_optional(&self.pool)
         .await?;
-        Ok(row.map(|r| r.get(0)))
+        Ok(row.map(|r| r.try_get(0)).transpose()?)
     }
 
     /// Stores the result of the run under `lease`, marks the run done, and answers every
@@ -649,9 +653,9 @@ impl Store {
         .fetch_optional(&mut *tx)
         .await?
         .ok_or(StoreError::LeaseNotCurrent)?;
-        let run_id: i64 = row.get(0);
-        let hash: String = row.get(1);
-        let solver: String = row.get(2);
+        let run_id: i64 = row.try_get(0)?;
+        let hash: String = row.try_get(1)?;
+        let solver: String = row.try_get(2)?;
         let result_id: i64 = sqlx::query(
             "INSERT INTO results (spec_hash, solver_version, metrics_json, fit_json, created_at) \
              VALUES (?, ?, ?, ?, ?) RETURNING id",
@@ -663,7 +667,7 @@ impl Store {
         .bind(now)
         .fetch_one(&mut *tx)
         .await?
-        .get(0);
+        .try_get(0)?;
         sqlx::query("INSERT INTO curves (result_id, csv) VALUES (?, ?)")
             .bind(result_id)
             .bind(curve_csv)
@@ -714,7 +718,7 @@ impl Store {
         .ok_or(StoreError::LeaseNotCurrent)?;
         end_lease(&mut tx, lease, "failed", now).await?;
         tx.commit().await?;
-        Ok(row.get(0))
+        Ok(row.try_get(0)?)
     }
 
     /// Gives a lease back (a worker shutting down): the run is queued again, keeping its
@@ -744,8 +748,8 @@ impl Store {
             .fetch_all(&self.pool)
             .await?
             .into_iter()
-            .map(|r| (r.get::<String, _>(0), r.get::<i64, _>(1)))
-            .collect();
+            .map(|r| Ok((r.try_get::<String, _>(0)?, r.try_get::<i64, _>(1)?)))
+            .collect::<Result<Vec<_>>>()?;
         let one = |sql: &'static str| {
             let pool = self.pool.clone();
             async move {
@@ -754,7 +758,7 @@ impl Store {
                     .bind(now - recent_ms)
                     .fetch_one(&pool)
                     .await?
-                    .get(0);
+                    .try_get(0)?;
                 Ok::<i64, StoreError>(v)
             }
         };

@@ -1,0 +1,701 @@
+//! Black-box tests of the service: the real `demsweep serve` on a fresh SQLite file and a
+//! free loopback port, real `demsweep worker` processes, plain HTTP.
+//!
+//! Tests run one at a time (a lock): they share 2 cores, and lease expiries are timed.
+
+use serde_json::{json, Value};
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_demsweep");
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn bed_cache() -> PathBuf {
+    PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("service-bed-cache")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join("service")
+        .join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A child process killed when dropped (so a failing test leaves nothing running).
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Proc {
+    fn sigkill(&mut self) {
+        self.0.kill().unwrap();
+        self.0.wait().unwrap();
+    }
+}
+
+struct Server {
+    dir: PathBuf,
+    port: u16,
+    db: PathBuf,
+    submit: String,
+    work: String,
+    args: Vec<String>,
+    proc: Option<Proc>,
+}
+
+fn token(db: &Path, role: &str) -> String {
+    let o = Command::new(BIN)
+        .args([
+            "token",
+            "create",
+            "--db",
+            db.to_str().unwrap(),
+            "--role",
+            role,
+        ])
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8(o.stdout).unwrap().trim().to_string()
+}
+
+impl Server {
+    fn start(name: &str, args: &[&str]) -> Server {
+        let dir = temp_dir(name);
+        let db = dir.join("demsweep.db");
+        let mut s = Server {
+            submit: token(&db, "submit"),
+            work: token(&db, "work"),
+            port: free_port(),
+            db,
+            dir,
+            args: args.iter().map(|a| a.to_string()).collect(),
+            proc: None,
+        };
+        s.spawn();
+        s
+    }
+
+    fn spawn(&mut self) {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.dir.join("server.log"))
+            .unwrap();
+        let child = Command::new(BIN)
+            .args([
+                "serve",
+                "--db",
+                self.db.to_str().unwrap(),
+                "--listen",
+                &format!("127.0.0.1:{}", self.port),
+            ])
+            .args(&self.args)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap();
+        self.proc = Some(Proc(child));
+        let t0 = Instant::now();
+        loop {
+            if let Ok((200, _)) = self.http("GET", "/healthz", None, None) {
+                return;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "server did not start"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn url(&self) -> String {
+        format!("http://127.0.0.1:{}", self.port)
+    }
+
+    /// One HTTP/1.1 request; (status, body).
+    fn http(
+        &self,
+        method: &str,
+        path: &str,
+        token: Option<&str>,
+        body: Option<&str>,
+    ) -> std::io::Result<(u16, String)> {
+        self.http_accept(method, path, token, body, "application/json")
+    }
+
+    fn http_accept(
+        &self,
+        method: &str,
+        path: &str,
+        token: Option<&str>,
+        body: Option<&str>,
+        accept: &str,
+    ) -> std::io::Result<(u16, String)> {
+        let mut s = TcpStream::connect(("127.0.0.1", self.port))?;
+        s.set_read_timeout(Some(Duration::from_secs(60)))?;
+        let body = body.unwrap_or("");
+        let mut req = format!(
+            "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\
+             Accept: {accept}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n",
+            body.len()
+        );
+        if let Some(t) = token {
+            req.push_str(&format!("Authorization: Bearer {t}\r\n"));
+        }
+        req.push_str("\r\n");
+        s.write_all(req.as_bytes())?;
+        s.write_all(body.as_bytes())?;
+        let mut raw = Vec::new();
+        s.read_to_end(&mut raw)?;
+        let text = String::from_utf8_lossy(&raw).to_string();
+        let (head, rest) = text
+            .split_once("\r\n\r\n")
+            .ok_or_else(|| std::io::Error::other("no header end"))?;
+        let status: u16 = head
+            .split_whitespace()
+            .nth(1)
+            .and_then(|c| c.parse().ok())
+            .ok_or_else(|| std::io::Error::other("no status"))?;
+        let body = if head
+            .to_ascii_lowercase()
+            .contains("transfer-encoding: chunked")
+        {
+            dechunk(rest)
+        } else {
+            rest.to_string()
+        };
+        Ok((status, body))
+    }
+
+    fn get(&self, path: &str) -> Value {
+        let (code, body) = self.http("GET", path, Some(&self.submit), None).unwrap();
+        assert_eq!(code, 200, "GET {path}: {body}");
+        serde_json::from_str(&body).unwrap()
+    }
+
+    fn post(&self, path: &str, token: &str, body: &Value) -> (u16, Value) {
+        let (code, text) = self
+            .http("POST", path, Some(token), Some(&body.to_string()))
+            .unwrap();
+        (code, serde_json::from_str(&text).unwrap_or(Value::Null))
+    }
+
+    fn submit(&self, sweep: &Value) -> i64 {
+        let (code, v) = self.post("/api/v1/sweeps", &self.submit, sweep);
+        assert_eq!(code, 201, "{v}");
+        v["id"].as_i64().unwrap()
+    }
+
+    fn worker(&self, name: &str, extra: &[&str]) -> Proc {
+        let log = std::fs::File::create(self.dir.join(format!("{name}.log"))).unwrap();
+        let child = Command::new(BIN)
+            .args([
+                "worker",
+                "--server",
+                &self.url(),
+                "--token",
+                &self.work,
+                "--threads",
+                "1",
+                "--name",
+                name,
+                "--heartbeat-every",
+                "0.3",
+                "--poll-every",
+                "0.2",
+                "--max-backoff",
+                "0.5",
+                "--chunk-steps",
+                "100",
+            ])
+            .args(extra)
+            .env("DEMSWEEP_BED_CACHE", bed_cache())
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap();
+        Proc(child)
+    }
+
+    /// Polls the sweep until `done(sweep json)` holds.
+    fn wait_sweep(&self, id: i64, secs: u64, done: impl Fn(&Value) -> bool) -> Value {
+        let t0 = Instant::now();
+        loop {
+            let v = self.get(&format!("/api/v1/sweeps/{id}"));
+            if done(&v) {
+                return v;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(secs),
+                "sweep {id} did not get there: {v}"
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    fn runs(&self, sweep: i64) -> Vec<Value> {
+        self.get(&format!("/api/v1/runs?sweep={sweep}"))["items"]
+            .as_array()
+            .unwrap()
+            .clone()
+    }
+
+    fn curve_csv(&self, run: i64) -> String {
+        let (code, body) = self
+            .http_accept(
+                "GET",
+                &format!("/api/v1/runs/{run}/curve"),
+                Some(&self.submit),
+                None,
+                "text/csv",
+            )
+            .unwrap();
+        assert_eq!(code, 200, "{body}");
+        body
+    }
+}
+
+fn dechunk(mut s: &str) -> String {
+    let mut out = String::new();
+    while let Some((len, rest)) = s.split_once("\r\n") {
+        let n = usize::from_str_radix(len.trim(), 16).unwrap_or(0);
+        if n == 0 || rest.len() < n {
+            break;
+        }
+        out.push_str(&rest[..n]);
+        s = rest[n..].trim_start_matches("\r\n");
+    }
+    out
+}
+
+/// A ~470-grain bed (as in tests/cli.rs): a few seconds per run.
+fn base(velocity: f64) -> Value {
+    json!({
+        "bed": { "width": 0.026, "length": 0.026, "height": 0.022, "seed": 5 },
+        "intruder": { "radius": 0.0045, "height": 0.008, "velocity": velocity }
+    })
+}
+
+fn n(v: &Value, state: &str) -> i64 {
+    v["counts"][state].as_i64().unwrap()
+}
+
+fn all_settled(v: &Value) -> bool {
+    v["finished"] == json!(true)
+}
+
+#[test]
+fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("e2e", &[]);
+    let sweep_toml = srv.dir.join("mu.toml");
+    std::fs::write(
+        &sweep_toml,
+        "name = \"mu\"\n[base]\nbed = { width = 0.026, length = 0.026, height = 0.022, seed = 5 }\n\
+         intruder = { radius = 0.0045, height = 0.008, velocity = 0.05 }\n\
+         [grid]\n\"material.friction_pp\" = [0.2, 0.4, 0.6, 0.8]\n",
+    )
+    .unwrap();
+    let cli = |args: &[&str]| {
+        let o = Command::new(BIN)
+            .args(args)
+            .env("DEMSWEEP_SERVER", srv.url())
+            .env("DEMSWEEP_TOKEN", &srv.submit)
+            .env("RUST_LOG", "warn")
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        String::from_utf8(o.stdout).unwrap()
+    };
+    let id: i64 = cli(&["submit", sweep_toml.to_str().unwrap()])
+        .trim()
+        .parse()
+        .unwrap();
+    let _w1 = srv.worker("w1", &["--checkpoint-every", "1"]);
+    let _w2 = srv.worker("w2", &["--checkpoint-every", "1"]);
+    let v = srv.wait_sweep(id, 240, all_settled);
+    assert_eq!(n(&v, "done"), 4, "{v}");
+    assert_eq!(v["progress"], json!(1.0));
+
+    let status = cli(&["status", &id.to_string()]);
+    assert!(status.contains("done 4"), "{status}");
+
+    let table = srv.get(&format!("/api/v1/tables/k-mu?sweep={id}"));
+    let rows = table["series"][0]["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 4, "{table}");
+    for r in rows {
+        let k = r["k_lg"]["mean"].as_f64();
+        assert!(k.is_some_and(f64::is_finite), "no finite K: {r}");
+    }
+    let md = cli(&[
+        "table",
+        "k-mu",
+        "--sweep",
+        &id.to_string(),
+        "--format",
+        "md",
+    ]);
+    assert!(md.contains("| 0.4 |"), "{md}");
+
+    let runs = srv.runs(id);
+    assert_eq!(runs.len(), 4);
+    for r in &runs {
+        assert_eq!(r["state"], "done");
+        let csv = srv.curve_csv(r["id"].as_i64().unwrap());
+        assert!(csv.starts_with(
+            "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n\n"
+        ));
+        assert!(csv.lines().count() > 10);
+    }
+    // Parameter filters on the run list.
+    let one = srv.get(&format!("/api/v1/runs?sweep={id}&material.friction_pp=0.6"));
+    assert_eq!(one["total"], 1, "{one}");
+    let workers = srv.get("/api/v1/workers");
+    assert_eq!(workers["total"], 2, "{workers}");
+
+    // The same points again: answered from the cache, nothing to simulate.
+    let (code, again) = srv.post(
+        "/api/v1/sweeps",
+        &srv.submit,
+        &json!({ "name": "again", "base": base(0.05),
+                 "grid": { "material.friction_pp": [0.2, 0.4, 0.6, 0.8, 0.4] } }),
+    );
+    assert_eq!(code, 201, "{again}");
+    assert_eq!(again["cached"], 5, "{again}");
+    let id2 = again["id"].as_i64().unwrap();
+    let v2 = srv.get(&format!("/api/v1/sweeps/{id2}"));
+    assert_eq!(n(&v2, "done"), 5, "{v2}");
+    let r2 = srv.runs(id2);
+    assert_eq!(r2[0]["cached"], json!(true));
+    assert_eq!(
+        srv.curve_csv(r2[0]["id"].as_i64().unwrap()),
+        srv.curve_csv(runs[0]["id"].as_i64().unwrap())
+    );
+
+    let metrics = srv.http("GET", "/metrics", None, None).unwrap().1;
+    assert!(
+        metrics.contains("demsweep_runs{state=\"done\"} 9"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("demsweep_claim_seconds_count"),
+        "{metrics}"
+    );
+    let doc = srv.http("GET", "/api/v1/openapi.json", None, None).unwrap();
+    assert_eq!(doc.0, 200);
+    assert!(doc.1.contains("/leases/{lease}/complete"));
+}
+
+#[test]
+fn killed_worker_run_resumes_from_its_checkpoint_with_the_same_curve() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("kill-worker", &["--lease-seconds", "1.5"]);
+    let sweep = json!({ "name": "resume", "base": base(0.02),
+                        "grid": { "material.friction_pp": [0.3] } });
+    let id = srv.submit(&sweep);
+    let mut w1 = srv.worker("w1", &["--checkpoint-every", "0.3"]);
+    // Wait until the run is well under way (checkpoints are uploaded every 0.3 s).
+    let t0 = Instant::now();
+    loop {
+        let r = &srv.runs(id)[0];
+        let done = r["progress"]["steps_done"].as_i64().unwrap_or(0);
+        let total = r["progress"]["steps_total"].as_i64().unwrap_or(i64::MAX);
+        assert_ne!(r["state"], "done", "the run finished before the kill");
+        if done > 0 && done * 4 > total {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(120), "{r}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_millis(700));
+    w1.sigkill();
+    let _w2 = srv.worker("w2", &["--checkpoint-every", "30"]);
+    let v = srv.wait_sweep(id, 180, all_settled);
+    assert_eq!(n(&v, "done"), 1, "{v}");
+    let run_id = srv.runs(id)[0]["id"].as_i64().unwrap();
+    let run = srv.get(&format!("/api/v1/runs/{run_id}"));
+    assert_eq!(run["attempts"], 2, "{run}");
+    assert_eq!(run["metrics"]["resumed"], json!(true), "{run}");
+    let resumed = srv.curve_csv(run_id);
+
+    // The same point, recomputed without interruption.
+    let mut again = sweep.clone();
+    again["recompute"] = json!(true);
+    let id2 = srv.submit(&again);
+    let v2 = srv.wait_sweep(id2, 180, all_settled);
+    assert_eq!(n(&v2, "done"), 1, "{v2}");
+    let r2 = srv.get(&format!(
+        "/api/v1/runs/{}",
+        srv.runs(id2)[0]["id"].as_i64().unwrap()
+    ));
+    assert_eq!(r2["metrics"]["resumed"], json!(false), "{r2}");
+    assert_eq!(r2["cached"], json!(false));
+    let fresh = srv.curve_csv(r2["id"].as_i64().unwrap());
+    assert_eq!(
+        resumed, fresh,
+        "the resumed curve differs from an uninterrupted run's"
+    );
+}
+
+#[test]
+fn killed_server_restarts_on_the_same_file_and_the_sweep_completes() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut srv = Server::start("kill-server", &["--lease-seconds", "3"]);
+    let id = srv.submit(&json!({ "name": "restart", "base": base(0.05),
+                                  "grid": { "material.friction_pp": [0.25, 0.35, 0.45] } }));
+    let _w = srv.worker("w", &["--checkpoint-every", "0.5"]);
+    let before = srv.wait_sweep(id, 180, |v| n(v, "done") >= 1 && n(v, "leased") == 1);
+    let done_before: Vec<(i64, Value)> = srv
+        .runs(id)
+        .into_iter()
+        .filter(|r| r["state"] == "done")
+        .map(|r| (r["id"].as_i64().unwrap(), r["fit"].clone()))
+        .collect();
+    assert!(!done_before.is_empty(), "{before}");
+    srv.proc.as_mut().unwrap().sigkill();
+    std::thread::sleep(Duration::from_millis(500));
+    srv.spawn();
+    let v = srv.wait_sweep(id, 180, all_settled);
+    assert_eq!(n(&v, "done"), 3, "{v}");
+    let runs = srv.runs(id);
+    assert_eq!(runs.len(), 3);
+    for (rid, fit) in done_before {
+        let r = runs.iter().find(|r| r["id"] == rid).unwrap();
+        assert_eq!(r["fit"], fit, "a result changed across the restart");
+    }
+    for r in &runs {
+        // A fit, or the reason why none could be made (tiny runs are noisy).
+        assert!(
+            r["fit"]["model"] == "linear" || r["fit"]["error"].is_string(),
+            "{r}"
+        );
+    }
+}
+
+#[test]
+fn stale_completion_is_refused_and_cancel_stops_runs() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("protocol", &["--lease-seconds", "1", "--max-attempts", "2"]);
+    let id = srv.submit(&json!({ "name": "p", "base": base(0.05),
+                                  "grid": { "material.friction_pp": [0.1, 0.9] } }));
+    let claim = |name: &str| {
+        let (code, v) = srv.post("/api/v1/leases", &srv.work, &json!({ "worker": name }));
+        assert_eq!(code, 200, "{v}");
+        v
+    };
+    let a = claim("a");
+    std::thread::sleep(Duration::from_millis(1300));
+    // a's lease expired: the same run goes to b (runs are claimed in order).
+    let b = claim("b");
+    assert_eq!(a["run_id"], b["run_id"]);
+    let stale = a["lease"].as_str().unwrap();
+    let (code, v) = srv.post(
+        &format!("/api/v1/leases/{stale}/complete"),
+        &srv.work,
+        &json!({}),
+    );
+    assert_eq!(code, 409, "{v}");
+    let (code, _) = srv.post(
+        &format!("/api/v1/leases/{stale}/heartbeat"),
+        &srv.work,
+        &json!({}),
+    );
+    assert_eq!(code, 409);
+    // Failures: after --max-attempts the run is failed with its last error.
+    let lb = b["lease"].as_str().unwrap();
+    let (code, v) = srv.post(
+        &format!("/api/v1/leases/{lb}/fail"),
+        &srv.work,
+        &json!({ "error": "boom 1" }),
+    );
+    assert_eq!((code, v["state"].clone()), (200, json!("queued")));
+    let c = claim("c");
+    assert_eq!(c["run_id"], a["run_id"]);
+    let lc = c["lease"].as_str().unwrap();
+    let (_, v) = srv.post(
+        &format!("/api/v1/leases/{lc}/fail"),
+        &srv.work,
+        &json!({ "error": "boom 2" }),
+    );
+    assert_eq!(v["state"], "failed");
+    let failed = srv.get(&format!("/api/v1/runs/{}", a["run_id"]));
+    assert_eq!(failed["last_error"], "boom 2", "{failed}");
+
+    // Cancel: the other run is leased by a live holder; it learns on its heartbeat.
+    let d = claim("d");
+    let ld = d["lease"].as_str().unwrap().to_string();
+    let (code, _) = srv.post(
+        &format!("/api/v1/sweeps/{id}/cancel"),
+        &srv.submit,
+        &json!({}),
+    );
+    assert_eq!(code, 200);
+    let (code, v) = srv.post(
+        &format!("/api/v1/leases/{ld}/heartbeat"),
+        &srv.work,
+        &json!({ "steps_done": 1 }),
+    );
+    assert_eq!((code, v["action"].clone()), (200, json!("cancel")), "{v}");
+    let v = srv.get(&format!("/api/v1/sweeps/{id}"));
+    assert_eq!(
+        (n(&v, "failed"), n(&v, "cancelled"), n(&v, "leased")),
+        (1, 1, 0),
+        "{v}"
+    );
+    let (code, _) = srv
+        .http(
+            "POST",
+            "/api/v1/leases",
+            Some(&srv.work),
+            Some("{\"worker\":\"e\"}"),
+        )
+        .unwrap();
+    assert_eq!(code, 204, "a cancelled sweep has nothing to lease");
+
+    // A real worker on a cancelled sweep's run stops at its next heartbeat.
+    let id2 = srv.submit(&json!({ "name": "c", "base": base(0.01),
+                                   "grid": { "material.friction_pp": [0.5, 0.55] } }));
+    let _w = srv.worker("w", &["--checkpoint-every", "30"]);
+    srv.wait_sweep(id2, 120, |v| n(v, "leased") == 1);
+    let (code, _) = srv.post(
+        &format!("/api/v1/sweeps/{id2}/cancel"),
+        &srv.submit,
+        &json!({}),
+    );
+    assert_eq!(code, 200);
+    let v = srv.wait_sweep(id2, 30, |v| n(v, "cancelled") == 2);
+    assert_eq!(n(&v, "done"), 0, "{v}");
+    std::thread::sleep(Duration::from_millis(500));
+    let workers = srv.get("/api/v1/workers");
+    let w = workers["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|w| w["name"] == "w")
+        .unwrap()
+        .clone();
+    assert_eq!(w["running"], json!([]), "{workers}");
+}
+
+#[test]
+fn auth_roles_and_bad_sweeps_answer_4xx_naming_the_field_and_queue_nothing() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start(
+        "auth",
+        &["--max-runs-per-sweep", "10", "--max-body-bytes", "4096"],
+    );
+    let good = json!({ "name": "g", "base": base(0.05) });
+    let body = good.to_string();
+    assert_eq!(
+        srv.http("POST", "/api/v1/sweeps", None, Some(&body))
+            .unwrap()
+            .0,
+        401
+    );
+    assert_eq!(
+        srv.http("GET", "/api/v1/sweeps", Some("ds_nope"), None)
+            .unwrap()
+            .0,
+        401
+    );
+    assert_eq!(
+        srv.http("POST", "/api/v1/sweeps", Some(&srv.work), Some(&body))
+            .unwrap()
+            .0,
+        403
+    );
+    let (code, _) = srv.post("/api/v1/leases", &srv.submit, &json!({ "worker": "x" }));
+    assert_eq!(code, 403, "a submit token cannot lease");
+
+    let grid = |k: &str, v: Value| json!({ "name": "bad", "base": base(0.05), "grid": { k: v } });
+    let cases: Vec<(Value, &str)> = vec![
+        (json!({ "name": "x", "bogus": 1 }), "bogus"),
+        (
+            json!({ "name": "x", "base": { "bed": { "widht": 0.1 } } }),
+            "widht",
+        ),
+        (json!({ "name": "" }), "name"),
+        (grid("material.frction_pp", json!([0.1])), "frction_pp"),
+        (
+            grid("material.friction_pp", json!([0.1, -0.2])),
+            "grid.\"material.friction_pp\"[1]",
+        ),
+        (
+            grid("material.density", json!(["heavy"])),
+            "grid.\"material.density\"[0]",
+        ),
+        (
+            grid("intruder.radius", json!([0.003])),
+            "grid.\"intruder.radius\"[0]",
+        ),
+        (
+            json!({ "name": "x", "base": { "bed": { "d_max": 0.006 }, "intruder": { "radius": 0.005 } } }),
+            "base.intruder.radius",
+        ),
+        (grid("bed.seed", json!((0..11).collect::<Vec<_>>())), "grid"),
+        (
+            grid("material.friction_pp", json!([])),
+            "grid.\"material.friction_pp\"",
+        ),
+        (grid("bed.seed", json!(vec!["x".repeat(100); 50])), "body"),
+    ];
+    for (spec, field) in &cases {
+        let (code, v) = srv.post("/api/v1/sweeps", &srv.submit, spec);
+        assert!((400..500).contains(&code), "{spec}: {code} {v}");
+        let named = v["field"].as_str().unwrap_or("");
+        assert!(
+            named.contains(field) || v["error"].as_str().unwrap_or("").contains(field),
+            "{spec}: does not name {field}: {v}"
+        );
+    }
+    // NaN only exists in TOML: the CLI path names the field too.
+    let toml = srv.dir.join("nan.toml");
+    std::fs::write(&toml, "name = \"n\"\n[base.material]\ndensity = nan\n").unwrap();
+    let o = Command::new(BIN)
+        .args([
+            "submit",
+            toml.to_str().unwrap(),
+            "--server",
+            &srv.url(),
+            "--token",
+            &srv.submit,
+        ])
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(stderr.contains("material.density"), "{stderr}");
+
+    let list = srv.get("/api/v1/sweeps");
+    assert_eq!(list["total"], 0, "a bad sweep queued something: {list}");
+    let (code, v) = srv.post("/api/v1/sweeps", &srv.submit, &good);
+    assert_eq!((code, v["runs"].clone()), (201, json!(1)), "{v}");
+}
