@@ -282,17 +282,40 @@ fn tiny_job_runs_and_fits_with_finite_numbers() {
     let dir = temp_dir("tiny");
     let job = concat!(env!("CARGO_MANIFEST_DIR"), "/jobs/tiny.toml");
     let out = dir.join("out");
-    let o = demsweep(&["run", "--spec", job, "--out", out.to_str().unwrap(), "--quiet"]);
+    let o = demsweep(&[
+        "run",
+        "--spec",
+        job,
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let run: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
-    assert!(run["grains"].as_u64().unwrap() <= 2000, "tiny means at most 2,000 grains");
+    assert!(
+        run["grains"].as_u64().unwrap() <= 2000,
+        "tiny means at most 2,000 grains"
+    );
     let curve = out.join("curve.csv");
     let o = demsweep(&["fit", curve.to_str().unwrap(), "--spec", job]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
     let fit: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    for key in ["h0_over_r", "slope", "k_lg", "k_lg_bulk", "r2_first", "r2_second"] {
-        assert!(fit[key].as_f64().is_some_and(f64::is_finite), "{key}: {fit}");
+    for key in [
+        "h0_over_r",
+        "slope",
+        "k_lg",
+        "k_lg_bulk",
+        "r2_first",
+        "r2_second",
+    ] {
+        assert!(
+            fit[key].as_f64().is_some_and(f64::is_finite),
+            "{key}: {fit}"
+        );
     }
-    assert!(fit["slope"].as_f64().unwrap() > 0.0, "the force grows with depth: {fit}");
+    assert!(
+        fit["slope"].as_f64().unwrap() > 0.0,
+        "the force grows with depth: {fit}"
+    );
 }
