@@ -9,6 +9,7 @@ use demsweep::curve::Curve;
 use demsweep::dem::bed::{grain_count, Phase};
 use demsweep::dem::SOLVER_VERSION;
 use demsweep::report::plots::{plot_curve_fit, plot_k_mu, plot_lateral};
+use demsweep::report::vtk::VtkSeries;
 use demsweep::runner::{
     default_bed_cache, read_run_dir, run_penetration, write_run_dir, BedCache, BedSource, Control,
     RunOptions, RunRecord,
@@ -64,6 +65,11 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// ParaView output: VTK files of the grains and the intruder (OUT/vtk/, series in
+        /// OUT/grains.pvd and OUT/intruder.pvd) every this much intruder travel, m, and at
+        /// the start and the end.
+        #[arg(long, value_name = "METRES", allow_negative_numbers = true)]
+        vtk_every: Option<f64>,
         #[command(flatten)]
         cache: CacheArgs,
     },
@@ -159,6 +165,7 @@ fn main() -> Result<()> {
             checkpoint_every,
             resume,
             quiet,
+            vtk_every,
             cache,
         } => with_threads(threads, |n| {
             cmd_run(
@@ -168,6 +175,7 @@ fn main() -> Result<()> {
                 checkpoint_every,
                 resume.as_deref(),
                 quiet,
+                vtk_every,
                 &cache.cache(),
             )
         }),
@@ -301,6 +309,7 @@ fn settled_bed(
     ))
 }
 
+#[allow(clippy::too_many_arguments)]
 fn cmd_run(
     spec_path: &Path,
     out: &Path,
@@ -308,9 +317,13 @@ fn cmd_run(
     checkpoint_every: Option<f64>,
     resume: Option<&Path>,
     quiet: bool,
+    vtk_every: Option<f64>,
     cache: &BedCache,
 ) -> Result<()> {
     let spec = read_spec(spec_path)?;
+    if vtk_every.is_some_and(|e| !(e.is_finite() && e > 0.0)) {
+        bail!("--vtk-every must be a positive intruder travel in m");
+    }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let resume_bytes = match resume {
         Some(p) => Some((
@@ -320,6 +333,17 @@ fn cmd_run(
         None => None,
     };
     let (bed, bed_source, bed_wall_s) = settled_bed(&spec, cache, quiet)?;
+    let mut vtk = match vtk_every {
+        Some(every) => {
+            let mut series = VtkSeries::new(out, every, resume_bytes.is_some())?;
+            if resume_bytes.is_none() {
+                series.start(&spec, &bed)?;
+            }
+            Some(series)
+        }
+        None => None,
+    };
+    let mut vtk_error = None;
     let pb = bar(
         0,
         "{bar:40} depth {msg} [{elapsed_precise}, ETA {eta_precise}]",
@@ -335,7 +359,7 @@ fn cmd_run(
             resume: resume_bytes,
             chunk_steps: 500,
         },
-        |p, _| {
+        |p, pen| {
             pb.set_length(p.steps_total);
             pb.set_position(p.steps_done);
             pb.set_message(format!(
@@ -343,9 +367,20 @@ fn cmd_run(
                 p.depth_m * 1e3,
                 p.target_depth_m * 1e3
             ));
+            if let Some(Err(e)) = vtk.as_mut().map(|v| v.observe(pen)) {
+                vtk_error = Some(e);
+                return Control::Stop;
+            }
             Control::Continue
         },
-    )?;
+    );
+    if let Some(e) = vtk_error {
+        return Err(e).context("writing the VTK files");
+    }
+    let outcome = outcome?;
+    if let Some(v) = &vtk {
+        tracing::info!(frames = v.frames().len(), dir = %out.join("vtk").display(), "VTK frames written");
+    }
     pb.finish_and_clear();
     let record = RunRecord {
         metrics: outcome.metrics,

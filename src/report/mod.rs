@@ -5,10 +5,12 @@
 //!   fitted and the paper's Eq. 10, K = lg(a + b μ). SVG or PNG, chosen by the file
 //!   extension; text is drawn with an embedded DejaVu Sans (`fonts/`, Bitstream Vera
 //!   licence), so no system font is needed.
+//! - [`vtk`]: ParaView snapshots of a run (grains, intruder, `.pvd` series), VTK XML.
 //!
 //! This layer may write files; the numbers come from [`crate::analysis`].
 
 pub mod plots;
+pub mod vtk;
 
 use crate::analysis::AnalysisError;
 use std::path::PathBuf;
