@@ -184,3 +184,67 @@ pub async fn k_mu_table(client: &ApiClient, sweep: i64, format: &str) -> Result<
         )
         .await
 }
+
+/// Everything `demsweep report --sweep ID` draws: the sweep's finished runs with their specs,
+/// curves and fits.
+pub async fn sweep_report_data(
+    client: &ApiClient,
+    sweep: i64,
+) -> Result<crate::report::sweep::SweepData> {
+    use crate::report::sweep::{ReportRun, SweepData};
+    let s = client.get_json(&format!("/api/v1/sweeps/{sweep}")).await?;
+    let mut items = Vec::new();
+    loop {
+        let page = client
+            .get_json(&format!(
+                "/api/v1/runs?sweep={sweep}&state=done&limit=1000&offset={}",
+                items.len()
+            ))
+            .await?;
+        let got = page["items"].as_array().cloned().unwrap_or_default();
+        let total = page["total"].as_u64().unwrap_or(0) as usize;
+        let empty = got.is_empty();
+        items.extend(got);
+        if empty || items.len() >= total {
+            break;
+        }
+    }
+    let mut runs = Vec::new();
+    for item in items {
+        let id = item["id"]
+            .as_i64()
+            .ok_or_else(|| ClientError::Decode(format!("run without id: {item}")))?;
+        let run = client.get_json(&format!("/api/v1/runs/{id}")).await?;
+        let raw = serde_json::from_value(run["spec"].clone())
+            .map_err(|e| ClientError::Decode(format!("run {id} spec: {e}")))?;
+        let spec = crate::spec::RunSpec::from_raw(raw)
+            .map_err(|e| ClientError::Decode(format!("run {id} spec: {e}")))?;
+        let csv = client
+            .get_text(&format!("/api/v1/runs/{id}/curve"), "text/csv")
+            .await?;
+        let curve = crate::curve::Curve::from_csv(&csv)
+            .map_err(|e| ClientError::Decode(format!("run {id} curve: {e}")))?;
+        let fit = serde_json::from_value(run["fit"].clone()).ok();
+        let label = match run["params"].as_object() {
+            Some(p) if !p.is_empty() => p
+                .iter()
+                .map(|(k, v)| format!("{}={}", k.rsplit('.').next().unwrap_or(k), v))
+                .collect::<Vec<_>>()
+                .join(" "),
+            _ => format!("run {id}"),
+        };
+        runs.push(ReportRun {
+            id,
+            label,
+            spec,
+            curve,
+            fit,
+            solid_fraction: run["metrics"]["solid_fraction"].as_f64(),
+        });
+    }
+    Ok(SweepData {
+        id: sweep,
+        name: s["name"].as_str().unwrap_or("").to_string(),
+        runs,
+    })
+}

@@ -14,6 +14,7 @@ pub mod api;
 pub mod client;
 pub mod curve;
 pub mod dem;
+pub mod demo;
 pub mod report;
 pub mod runner;
 pub mod spec;

@@ -116,6 +116,36 @@ enum Command {
         #[arg(long)]
         plot_lateral: Option<PathBuf>,
     },
+    /// The whole service on this machine: server, workers and a small friction sweep,
+    /// live progress, the K(μ) table and a report (folder ./demsweep-demo).
+    Demo {
+        /// A two-run sweep on the tiny bed (about a minute) instead of the four-run demo.
+        #[arg(long)]
+        quick: bool,
+        /// The demo folder (database, settled beds, logs, report).
+        #[arg(long, default_value = "demsweep-demo")]
+        dir: PathBuf,
+        /// Worker processes (default: one per core).
+        #[arg(long)]
+        workers: Option<usize>,
+        /// Server port on 127.0.0.1 (default: a free one).
+        #[arg(long, default_value_t = 0)]
+        port: u16,
+        /// Keep the server and its dashboard up after the report, until Ctrl-C.
+        #[arg(long)]
+        stay: bool,
+    },
+    /// A sweep's figures (SVG and PNG) and one self-contained HTML page.
+    Report {
+        /// The sweep id.
+        #[arg(long)]
+        sweep: i64,
+        /// Output folder.
+        #[arg(long, default_value = "report")]
+        out: PathBuf,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
     /// Serve the HTTP API over a SQLite database (DESIGN.md §4).
     Serve(ServeArgs),
     /// Lease runs from a server and simulate them.
@@ -333,6 +363,21 @@ fn main() -> Result<()> {
             }
             Ok(())
         }
+        Command::Demo {
+            quick,
+            dir,
+            workers,
+            port,
+            stay,
+        } => cmd_demo(demsweep::demo::DemoOptions {
+            dir,
+            quick,
+            workers: workers
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+            port,
+            stay,
+        }),
+        Command::Report { sweep, out, remote } => cmd_report(sweep, &out, &remote),
         Command::Serve(args) => cmd_serve(args),
         Command::Worker(args) => cmd_worker(args),
         Command::Submit {
@@ -847,4 +892,25 @@ fn cmd_table(command: TableCommand) -> Result<()> {
             )
         }
     }
+}
+
+fn cmd_demo(opts: demsweep::demo::DemoOptions) -> Result<()> {
+    let o = runtime()?.block_on(demsweep::demo::run_demo(opts))?;
+    println!("\nK(μ) of sweep {} (beside the paper's Eq. 10):\n", o.sweep);
+    println!("{}", o.k_mu_markdown);
+    println!("report: {}", o.report.display());
+    println!(
+        "dashboard: {}/ (while a server runs on that database: demsweep demo --stay)",
+        o.url
+    );
+    println!("demo finished in {:.0} s", o.wall_s);
+    Ok(())
+}
+
+fn cmd_report(sweep: i64, out: &Path, remote: &RemoteArgs) -> Result<()> {
+    let c = client(remote)?;
+    let data = runtime()?.block_on(demsweep::client::sweep_report_data(&c, sweep))?;
+    let files = demsweep::report::sweep::write_sweep_report(out, &data)?;
+    println!("{}", files.html.display());
+    Ok(())
 }

@@ -1,59 +1,11 @@
 //! Every file in `jobs/` parses and validates: plain run specs as [`RunSpec`]s, sweep files
-//! (DESIGN.md §2: `name`, `[base]`, `[grid]` of dotted paths) point by point.
-//!
-//! The sweep is parsed and expanded here with a small local type, for now: the real
-//! `SweepSpec` (src/sweep.rs) is being written on another branch; once it lands this test
-//! should use it instead.
+//! (DESIGN.md §2: `name`, `[base]`, `[grid]` of dotted paths) as [`SweepSpec`]s expanded
+//! point by point, exactly as `demsweep submit` and the server do.
 
 use demsweep::spec::RunSpec;
-use std::collections::{BTreeMap, BTreeSet};
+use demsweep::sweep::{SweepSpec, DEFAULT_MAX_RUNS};
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-
-/// A sweep file as DESIGN.md §2 writes it.
-#[derive(serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Sweep {
-    name: String,
-    #[serde(default)]
-    #[allow(dead_code)]
-    recompute: Option<bool>,
-    base: toml::Value,
-    grid: BTreeMap<String, Vec<toml::Value>>,
-}
-
-/// Sets the dotted `path` (e.g. "material.friction_pp") in `spec`, creating tables.
-fn set_path(spec: &mut toml::Value, path: &str, value: toml::Value) {
-    let mut parts: Vec<&str> = path.split('.').collect();
-    let last = parts.pop().unwrap();
-    let mut table = spec.as_table_mut().expect("base is a table");
-    for p in parts {
-        table = table
-            .entry(p)
-            .or_insert_with(|| toml::Value::Table(Default::default()))
-            .as_table_mut()
-            .unwrap_or_else(|| panic!("{path}: {p} is not a table"));
-    }
-    table.insert(last.to_string(), value);
-}
-
-/// The Cartesian product of the grid over the base, in the grid's key order.
-fn expand(sweep: &Sweep) -> Vec<toml::Value> {
-    let mut points = vec![sweep.base.clone()];
-    for (path, values) in &sweep.grid {
-        assert!(!values.is_empty(), "{}: {path} has no values", sweep.name);
-        points = points
-            .iter()
-            .flat_map(|p| {
-                values.iter().map(move |v| {
-                    let mut q = p.clone();
-                    set_path(&mut q, path, v.clone());
-                    q
-                })
-            })
-            .collect();
-    }
-    points
-}
 
 fn job_files() -> Vec<PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("jobs");
@@ -79,23 +31,22 @@ fn every_job_file_parses_and_every_grid_point_validates() {
             plain += 1;
             continue;
         }
-        let sweep: Sweep = toml::from_str(&text).unwrap_or_else(|e| panic!("{stem}: {e}"));
+        let sweep = SweepSpec::from_toml(&text).unwrap_or_else(|e| panic!("{stem}: {e}"));
         assert_eq!(sweep.name, stem, "a sweep is named after its file");
-        let seeds = sweep
-            .grid
-            .get("bed.seed")
-            .unwrap_or_else(|| panic!("{stem}: no bed.seed on the grid"));
-        assert!(seeds.len() >= 2, "{stem}: several packings per point");
-        let points = expand(&sweep);
-        let expected: usize = sweep.grid.values().map(Vec::len).product();
-        assert_eq!(points.len(), expected);
-        let mut hashes = BTreeSet::new();
-        for (k, point) in points.iter().enumerate() {
-            let json = serde_json::to_string(point).unwrap();
-            let spec = RunSpec::from_json(&json)
-                .unwrap_or_else(|e| panic!("{stem}, point {k} {json}: {e}"));
-            hashes.insert(spec.hash());
+        // Experiments carry several packings per point (DESIGN.md §3); the demo's sweeps
+        // trade that for a short first run, and say so in their header.
+        if !stem.starts_with("demo") {
+            let seeds = sweep
+                .grid
+                .get("bed.seed")
+                .unwrap_or_else(|| panic!("{stem}: no bed.seed on the grid"));
+            assert!(seeds.len() >= 2, "{stem}: several packings per point");
         }
+        let points = sweep
+            .expand(DEFAULT_MAX_RUNS)
+            .unwrap_or_else(|e| panic!("{stem}: {e}"));
+        assert_eq!(points.len(), sweep.run_count());
+        let hashes: BTreeSet<String> = points.iter().map(|r| r.spec.hash()).collect();
         assert_eq!(
             hashes.len(),
             points.len(),
@@ -141,9 +92,9 @@ fn every_reduced_sweep_has_its_paper_scale_twin() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("jobs")
             .join(format!("{stem}.toml"));
-        let sweep: Sweep = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let sweep = SweepSpec::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
         assert!(sweep.grid["material.friction_pp"]
             .iter()
-            .any(|v| v.as_float() == Some(0.23)));
+            .any(|v| v.as_f64() == Some(0.23)));
     }
 }

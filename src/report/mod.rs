@@ -10,6 +10,7 @@
 //! This layer may write files; the numbers come from [`crate::analysis`].
 
 pub mod plots;
+pub mod sweep;
 pub mod vtk;
 
 use crate::analysis::AnalysisError;

@@ -6,7 +6,9 @@
 //! (b) [`plot_lateral`]: F_lat-tangential and F_lat-normal (N) against h (mm) on log–log axes
 //!     with the fitted laws F = 10^C h^A (Eqs. 6–7);
 //! (c) [`plot_k_mu`]: mean K against μ_pp with ±1 standard deviation bars, each series' fitted
-//!     Eq. 10 branches K = lg(a + b μ) and the paper's Eq. 10.
+//!     Eq. 10 branches K = lg(a + b μ) and the paper's Eq. 10;
+//! (d) [`plot_series`]: several curves on linear axes (a sweep's F_bottom against h, or its
+//!     normalised collapse F* against x).
 //!
 //! Each has a file form (`.svg` or `.png`, by extension) and an SVG-string form.
 
@@ -570,6 +572,89 @@ pub fn plot_k_mu(path: &Path, table: &KMuTable, basis: Basis) -> Result<(), Repo
         |root| draw_k_mu(root, table, basis),
         |root| draw_k_mu(root, table, basis),
     )
+}
+
+/// One line of a multi-curve figure: a label and its (x, y) points in the axes' units.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Series {
+    pub label: String,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Titles of a multi-curve figure.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Axes<'a> {
+    pub title: &'a str,
+    pub x: &'a str,
+    pub y: &'a str,
+}
+
+/// (d) [`plot_series`]: several curves on linear axes, one colour each (e.g. F_bottom
+/// against h for every run of a sweep, or the normalised collapse F* against x).
+pub fn plot_series(path: &Path, axes: &Axes, series: &[Series]) -> Result<(), ReportError> {
+    render_file(
+        path,
+        |root| draw_series(root, axes, series),
+        |root| draw_series(root, axes, series),
+    )
+}
+
+/// [`plot_series`] as an SVG string.
+pub fn series_svg(axes: &Axes, series: &[Series]) -> Result<String, ReportError> {
+    render_svg(|root| draw_series(root, axes, series))
+}
+
+fn draw_series<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    axes: &Axes,
+    series: &[Series],
+) -> Result<(), ReportError>
+where
+    DB::ErrorType: 'static,
+{
+    let all = || series.iter().flat_map(|s| s.points.iter());
+    let (x_lo, x_hi) = padded_range(all().map(|p| p.0), 0.02)
+        .ok_or_else(|| ReportError::NoData(format!("{}: no points", axes.title)))?;
+    let (y_lo, y_hi) = padded_range(all().map(|p| p.1), 0.05)
+        .ok_or_else(|| ReportError::NoData(format!("{}: no points", axes.title)))?;
+    root.fill(&WHITE).map_err(draw_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(axes.title, ("sans-serif", 22))
+        .margin(16)
+        .x_label_area_size(48)
+        .y_label_area_size(64)
+        .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc(axes.x)
+        .y_desc(axes.y)
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(draw_err)?;
+    for (k, s) in series.iter().enumerate() {
+        let colour = Palette99::pick(k).to_rgba();
+        chart
+            .draw_series(LineSeries::new(
+                s.points.iter().copied(),
+                colour.stroke_width(2),
+            ))
+            .map_err(draw_err)?
+            .label(s.label.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(draw_err)?;
+    root.present().map_err(draw_err)?;
+    Ok(())
 }
 
 #[cfg(test)]

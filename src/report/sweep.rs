@@ -1,0 +1,202 @@
+//! The report of a sweep (`demsweep report --sweep ID --out DIR`, and the demo's last step):
+//! the paper's figures for that sweep as SVG and PNG, its K(μ) table, and one
+//! self-contained HTML page (the SVGs inline) that opens without a server.
+//!
+//! Figures: F_bottom (N) against h (mm) per run (paper Figs. 3, 10, 11, 13, 15); the
+//! normalised collapse F* = F_bottom/(ρ g S R̃) against x = h/R̃ (Eq. 8); the lateral forces
+//! of the first fitted run on log–log axes (Eqs. 6–7); K against μ with Eq. 10.
+
+use super::plots::{
+    k_mu_svg, lateral_svg, plot_k_mu, plot_lateral, plot_series, series_svg, Axes, Series,
+};
+use super::ReportError;
+use crate::analysis::{k_mu_table, Basis, CurveFit, Normalisation, RunSummary};
+use crate::curve::Curve;
+use crate::spec::RunSpec;
+use std::path::{Path, PathBuf};
+
+/// One finished run of the sweep.
+#[derive(Clone, Debug)]
+pub struct ReportRun {
+    pub id: i64,
+    /// The grid point, e.g. `material.friction_pp=0.3 bed.seed=1`.
+    pub label: String,
+    pub spec: RunSpec,
+    pub curve: Curve,
+    pub fit: Option<CurveFit>,
+    /// The bed's solid fraction φ, for the bulk basis.
+    pub solid_fraction: Option<f64>,
+}
+
+/// What a report is made of.
+#[derive(Clone, Debug)]
+pub struct SweepData {
+    pub id: i64,
+    pub name: String,
+    pub runs: Vec<ReportRun>,
+}
+
+/// The files a report wrote.
+#[derive(Clone, Debug)]
+pub struct ReportFiles {
+    pub html: PathBuf,
+    pub figures: Vec<PathBuf>,
+    /// The K(μ) table in markdown (also in the page and in `k_mu.md`).
+    pub k_mu_markdown: String,
+}
+
+fn io(path: &Path, e: std::io::Error) -> ReportError {
+    ReportError::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+/// Writes the report of `data` into `out` (created if needed).
+pub fn write_sweep_report(out: &Path, data: &SweepData) -> Result<ReportFiles, ReportError> {
+    std::fs::create_dir_all(out).map_err(|e| io(out, e))?;
+    if data.runs.is_empty() {
+        return Err(ReportError::NoData(format!(
+            "sweep {} has no finished run",
+            data.id
+        )));
+    }
+    let force: Vec<Series> = data
+        .runs
+        .iter()
+        .map(|r| Series {
+            label: r.label.clone(),
+            points: r
+                .curve
+                .samples
+                .iter()
+                .map(|s| (s.depth_m * 1e3, s.f_bottom_n))
+                .collect(),
+        })
+        .collect();
+    let mut collapse = Vec::new();
+    for r in &data.runs {
+        let norm = Normalisation::from_spec(&r.spec, r.solid_fraction)?;
+        collapse.push(Series {
+            label: r.label.clone(),
+            points: r
+                .curve
+                .samples
+                .iter()
+                .filter(|s| s.depth_m > 0.0)
+                .map(|s| (norm.x(s.depth_m), norm.f_star(s.f_bottom_n)))
+                .collect(),
+        });
+    }
+    let force_axes = Axes {
+        title: "bottom force against depth",
+        x: "h (mm)",
+        y: "F_bottom (N)",
+    };
+    let collapse_axes = Axes {
+        title: "normalised: F* = F_bottom/(ρgSR̃) against x = h/R̃",
+        x: "x = h/R̃",
+        y: "F*",
+    };
+    let mut figures = Vec::new();
+    let mut sections: Vec<(String, String)> = Vec::new();
+    for ext in ["svg", "png"] {
+        let p = out.join(format!("bottom_force.{ext}"));
+        plot_series(&p, &force_axes, &force)?;
+        figures.push(p);
+        let p = out.join(format!("collapse.{ext}"));
+        plot_series(&p, &collapse_axes, &collapse)?;
+        figures.push(p);
+    }
+    sections.push((force_axes.title.into(), series_svg(&force_axes, &force)?));
+    sections.push((
+        collapse_axes.title.into(),
+        series_svg(&collapse_axes, &collapse)?,
+    ));
+
+    if let Some(r) = data.runs.iter().find(|r| r.fit.is_some()) {
+        if let Some(fit) = &r.fit {
+            if let Ok(svg) = lateral_svg(&r.curve, fit) {
+                for ext in ["svg", "png"] {
+                    let p = out.join(format!("lateral.{ext}"));
+                    plot_lateral(&p, &r.curve, fit)?;
+                    figures.push(p);
+                }
+                sections.push((format!("lateral forces of run {} ({})", r.id, r.label), svg));
+            }
+        }
+    }
+
+    let summaries: Vec<RunSummary> = data
+        .runs
+        .iter()
+        .map(|r| RunSummary::from_spec(&r.spec, r.fit.clone()))
+        .collect::<Result<_, _>>()?;
+    let table = k_mu_table(&summaries);
+    let k_mu_markdown = table.to_markdown();
+    std::fs::write(out.join("k_mu.md"), &k_mu_markdown).map_err(|e| io(out, e))?;
+    std::fs::write(out.join("k_mu.csv"), table.to_csv()).map_err(|e| io(out, e))?;
+    for basis in [Basis::Bulk, Basis::Material] {
+        if let Ok(svg) = k_mu_svg(&table, basis) {
+            for ext in ["svg", "png"] {
+                let name = match basis {
+                    Basis::Bulk => "bulk",
+                    Basis::Material => "material",
+                };
+                let p = out.join(format!("k_mu_{name}.{ext}"));
+                plot_k_mu(&p, &table, basis)?;
+                figures.push(p);
+            }
+            sections.push((format!("K against μ, {} basis", basis.label()), svg));
+        }
+    }
+
+    let mut html = format!(
+        "<!doctype html>\n<html><head><meta charset=\"utf-8\"><title>demsweep sweep {id}: {name}</title>\n\
+         <style>body{{font-family:sans-serif;max-width:960px;margin:2em auto}}pre{{background:#f4f4f4;padding:1em;overflow:auto}}\
+         figure{{margin:2em 0}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 6px}}</style></head><body>\n\
+         <h1>Sweep {id}: {name}</h1>\n<p>{n} finished runs. Units: SI (forces in N, depths in m unless the axis says mm).</p>\n",
+        id = data.id,
+        name = escape(&data.name),
+        n = data.runs.len()
+    );
+    html.push_str("<h2>K(μ)</h2>\n<pre>");
+    html.push_str(&escape(&k_mu_markdown));
+    html.push_str("</pre>\n<h2>Runs</h2>\n<table><tr><th>run</th><th>grid point</th><th>h0/R̃</th><th>k</th><th>K = lg k</th><th>K (bulk)</th><th>R² (2nd segment)</th></tr>\n");
+    for r in &data.runs {
+        let cell = |v: Option<f64>| v.map_or("–".to_string(), |x| format!("{x:.3}"));
+        let f = r.fit.as_ref();
+        html.push_str(&format!(
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
+            r.id,
+            escape(&r.label),
+            cell(f.map(|f| f.h0_over_r)),
+            cell(f.map(|f| f.slope)),
+            cell(f.and_then(|f| f.k_lg)),
+            cell(f.and_then(|f| f.k_lg_bulk)),
+            cell(f.and_then(|f| f.r2_second)),
+        ));
+    }
+    html.push_str("</table>\n");
+    for (title, svg) in &sections {
+        html.push_str(&format!(
+            "<figure><figcaption>{}</figcaption>\n{}\n</figure>\n",
+            escape(title),
+            svg
+        ));
+    }
+    html.push_str("</body></html>\n");
+    let page = out.join("index.html");
+    std::fs::write(&page, html).map_err(|e| io(&page, e))?;
+    Ok(ReportFiles {
+        html: page,
+        figures,
+        k_mu_markdown,
+    })
+}
