@@ -46,6 +46,22 @@ impl Drop for Proc {
 }
 
 impl Proc {
+    /// Sends SIGTERM and waits up to `secs` for the exit; true when it exited successfully.
+    fn sigterm_and_wait(&mut self, secs: u64) -> bool {
+        // SAFETY: kill(2) on our own child's pid with a valid signal.
+        unsafe {
+            libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM);
+        }
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(secs) {
+            if let Some(status) = self.0.try_wait().unwrap() {
+                return status.success();
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        false
+    }
+
     fn sigkill(&mut self) {
         self.0.kill().unwrap();
         self.0.wait().unwrap();
@@ -458,6 +474,58 @@ fn killed_worker_run_resumes_from_its_checkpoint_with_the_same_curve() {
     assert_eq!(r2["metrics"]["resumed"], json!(false), "{r2}");
     assert_eq!(r2["cached"], json!(false));
     let fresh = srv.curve_csv(r2["id"].as_i64().unwrap());
+    assert_eq!(
+        resumed, fresh,
+        "the resumed curve differs from an uninterrupted run's"
+    );
+}
+
+/// SIGTERM: the worker checkpoints, gives its lease back at once (no waiting for the
+/// lease to expire) and exits 0; the next worker resumes from that final checkpoint (the
+/// only one: periodic checkpoints are off) and ends with an uninterrupted run's curve.
+#[test]
+fn terminated_worker_checkpoints_gives_its_lease_back_and_exits() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("term-worker", &["--lease-seconds", "600"]);
+    let sweep = json!({ "name": "term", "base": base(0.02),
+                        "grid": { "material.friction_pp": [0.35] } });
+    let id = srv.submit(&sweep);
+    let mut w1 = srv.worker("w1", &["--checkpoint-every", "100000"]);
+    let t0 = Instant::now();
+    loop {
+        let r = &srv.runs(id)[0];
+        let done = r["progress"]["steps_done"].as_i64().unwrap_or(0);
+        let total = r["progress"]["steps_total"].as_i64().unwrap_or(i64::MAX);
+        assert_ne!(r["state"], "done", "the run finished before the signal");
+        if done > 0 && done * 4 > total {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(120), "{r}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        w1.sigterm_and_wait(30),
+        "the worker did not exit cleanly on SIGTERM"
+    );
+    // released, not expired: the lease is 600 s long
+    let r = &srv.runs(id)[0];
+    assert_eq!(r["state"], "queued", "{r}");
+    let _w2 = srv.worker("w2", &["--checkpoint-every", "100000"]);
+    let v = srv.wait_sweep(id, 180, all_settled);
+    assert_eq!(n(&v, "done"), 1, "{v}");
+    let run_id = srv.runs(id)[0]["id"].as_i64().unwrap();
+    let run = srv.get(&format!("/api/v1/runs/{run_id}"));
+    assert_eq!(
+        run["metrics"]["resumed"],
+        json!(true),
+        "resumed from the SIGTERM checkpoint: {run}"
+    );
+    let resumed = srv.curve_csv(run_id);
+    let mut again = sweep.clone();
+    again["recompute"] = json!(true);
+    let id2 = srv.submit(&again);
+    srv.wait_sweep(id2, 180, all_settled);
+    let fresh = srv.curve_csv(srv.runs(id2)[0]["id"].as_i64().unwrap());
     assert_eq!(
         resumed, fresh,
         "the resumed curve differs from an uninterrupted run's"
