@@ -140,17 +140,30 @@ fn shell_invocations(file: &str, text: &str) -> Vec<Invocation> {
             if let Some(b) = rest.find('`') {
                 rest = &rest[..b];
             }
+            // `)`, `;` and `|` end the command unless inside a `$(...)` of its own.
             let mut words = Vec::new();
+            let mut depth = 0i32;
             for w in rest.split_whitespace() {
-                if matches!(w, ";" | "&&" | "||" | "|" | "&" | "#") || w.starts_with('>') {
+                if depth == 0
+                    && (matches!(w, "&&" | "||" | "&" | "#")
+                        || w.starts_with('>')
+                        || w.starts_with("2>"))
+                {
                     break;
                 }
-                if w.starts_with("2>") {
-                    break;
+                let mut cut = None;
+                for (i, c) in w.char_indices() {
+                    match c {
+                        '(' => depth += 1,
+                        ')' if depth > 0 => depth -= 1,
+                        ')' | ';' | '|' if depth == 0 => {
+                            cut = Some(i);
+                            break;
+                        }
+                        _ => {}
+                    }
                 }
-                let cut = w.find([';', ')', '|']);
-                let part = cut.map_or(w, |c| &w[..c]);
-                let part = unquote(part);
+                let part = unquote(cut.map_or(w, |c| &w[..c]));
                 if !part.is_empty() {
                     words.push(part);
                 }
@@ -372,6 +385,11 @@ fn deploy_files_use_existing_subcommands_and_flags() {
 fn deploy_checker_catches_misspellings() {
     let mut helps = Helps::default();
     let cases = [
+        (
+            "subshell in an argument",
+            "exec demsweep worker --name \"$(hostname -s)\" \\\n  --idle-exitt 600\n",
+            1,
+        ),
         (
             "good shell",
             "exec demsweep worker \\\n    --threads 4 \\\n    --idle-exit 600\n",
