@@ -88,34 +88,7 @@ enum Command {
         cache: CacheArgs,
     },
     /// Fit a curve (DESIGN.md §3): JSON on stdout; exit status 3 when it cannot be fitted.
-    Fit {
-        /// The curve (curve.csv of a run).
-        curve: PathBuf,
-        /// The run's spec (TOML or the run folder's spec.json).
-        #[arg(long)]
-        spec: PathBuf,
-        /// linear (F* against x), semilog (lg F* against x) or loglog (lg F* against lg x).
-        #[arg(long, default_value = "linear")]
-        model: String,
-        /// Where h = 0 is: surface (the mean free surface) or contact (first bottom force).
-        #[arg(long, default_value = "surface")]
-        origin: String,
-        /// Fit only samples with x = h/R̃ at least this.
-        #[arg(long)]
-        x_min: Option<f64>,
-        /// Fit only samples with x = h/R̃ at most this.
-        #[arg(long)]
-        x_max: Option<f64>,
-        /// The bed's solid fraction φ for the bulk basis (default: run.json beside the curve).
-        #[arg(long)]
-        solid_fraction: Option<f64>,
-        /// Also draw the normalised curve with its fit (.svg or .png).
-        #[arg(long)]
-        plot: Option<PathBuf>,
-        /// Also draw the lateral forces with their power laws (.svg or .png).
-        #[arg(long)]
-        plot_lateral: Option<PathBuf>,
-    },
+    Fit(FitArgs),
     /// The whole service on this machine: server, workers and a small friction sweep,
     /// live progress, the K(μ) table and a report (folder ./demsweep-demo).
     Demo {
@@ -336,28 +309,8 @@ fn main() -> Result<()> {
             grains,
             cache,
         } => with_threads(threads, |n| cmd_bench(n, steps, grains, &cache.cache())),
-        Command::Fit {
-            curve,
-            spec,
-            model,
-            origin,
-            x_min,
-            x_max,
-            solid_fraction,
-            plot,
-            plot_lateral,
-        } => {
-            let code = cmd_fit(FitArgs {
-                curve,
-                spec,
-                model,
-                origin,
-                x_min,
-                x_max,
-                solid_fraction,
-                plot,
-                plot_lateral,
-            })?;
+        Command::Fit(args) => {
+            let code = cmd_fit(args)?;
             if code != 0 {
                 std::process::exit(code);
             }
@@ -749,15 +702,33 @@ fn cmd_bench(threads: usize, steps: u64, grains: Option<usize>, cache: &BedCache
     Ok(())
 }
 
+#[derive(clap::Args)]
 struct FitArgs {
+    /// The curve (curve.csv of a run).
     curve: PathBuf,
+    /// The run's spec (TOML or the run folder's spec.json).
+    #[arg(long)]
     spec: PathBuf,
+    /// linear (F* against x), semilog (lg F* against x) or loglog (lg F* against lg x).
+    #[arg(long, default_value = "linear")]
     model: String,
+    /// Where h = 0 is: surface (the mean free surface) or contact (first bottom force).
+    #[arg(long, default_value = "surface")]
     origin: String,
+    /// Fit only samples with x = h/R̃ at least this.
+    #[arg(long)]
     x_min: Option<f64>,
+    /// Fit only samples with x = h/R̃ at most this.
+    #[arg(long)]
     x_max: Option<f64>,
+    /// The bed's solid fraction φ for the bulk basis (default: run.json beside the curve).
+    #[arg(long)]
     solid_fraction: Option<f64>,
+    /// Also draw the normalised curve with its fit (.svg or .png).
+    #[arg(long)]
     plot: Option<PathBuf>,
+    /// Also draw the lateral forces with their power laws (.svg or .png).
+    #[arg(long)]
     plot_lateral: Option<PathBuf>,
 }
 
