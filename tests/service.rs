@@ -767,3 +767,61 @@ fn auth_roles_and_bad_sweeps_answer_4xx_naming_the_field_and_queue_nothing() {
     let (code, v) = srv.post("/api/v1/sweeps", &srv.submit, &good);
     assert_eq!((code, v["runs"].clone()), (201, json!(1)), "{v}");
 }
+
+/// The dashboard at `/`, in a real headless browser (Debian's chromium; `.ci/run` installs
+/// it): the page loads, lists the sweep and its runs, and draws the run's curve and the
+/// K(μ) chart from the live API.
+#[test]
+fn dashboard_in_a_headless_browser_shows_the_sweep_and_draws_the_charts() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let chromium = ["chromium", "chromium-browser"]
+        .into_iter()
+        .find(|c| {
+            Command::new(c)
+                .arg("--version")
+                .output()
+                .is_ok_and(|o| o.status.success())
+        })
+        .expect("the dashboard test needs chromium: apt-get install chromium");
+    let srv = Server::start("dashboard", &[]);
+    let id = srv.submit(&json!({ "name": "dash-sweep", "base": base(0.05),
+                                  "grid": { "material.friction_pp": [0.3, 0.6] } }));
+    let _w = srv.worker("w", &[]);
+    let v = srv.wait_sweep(id, 180, all_settled);
+    assert_eq!(n(&v, "done"), 2, "{v}");
+    let profile = srv.dir.join("chromium-profile");
+    let url = format!("{}/#token={}&sweep={id}", srv.url(), srv.submit);
+    let o = Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--virtual-time-budget=8000",
+            "--dump-dom",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg(&url)
+        .output()
+        .unwrap();
+    let dom = String::from_utf8_lossy(&o.stdout);
+    assert!(dom.contains("dash-sweep"), "the sweep is listed: {dom}");
+    assert!(
+        dom.contains("friction_pp=0.6"),
+        "its runs are listed: {dom}"
+    );
+    assert!(dom.contains("finished"), "{dom}");
+    let curve = &dom[dom.find("id=\"curve\"").expect("curve chart")..];
+    assert!(
+        curve.contains("class=\"line\""),
+        "the curve is drawn: {dom}"
+    );
+    let kmu = &dom[dom.find("id=\"kmu\"").expect("K(mu) chart")..];
+    let kmu = &kmu[..kmu.find("</svg>").unwrap()];
+    assert!(kmu.contains("paper, Eq. 10"), "{kmu}");
+    assert!(kmu.contains("class=\"line\""), "Eq. 10 is drawn: {kmu}");
+}

@@ -337,11 +337,7 @@ async fn healthz(State(st): State<AppState>) -> ApiResult<Json<Value>> {
 async fn dashboard() -> Response {
     text(
         "text/html; charset=utf-8",
-        "<!doctype html><title>demsweep</title><h1>demsweep</h1>\
-         <p>API under <code>/api/v1</code> (bearer tokens); \
-         <a href=\"/api/v1/openapi.json\">OpenAPI</a>, <a href=\"/metrics\">metrics</a>, \
-         <a href=\"/healthz\">health</a>.</p>"
-            .to_string(),
+        include_str!("dashboard.html").to_string(),
     )
 }
 
