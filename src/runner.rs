@@ -55,6 +55,27 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
     std::fs::rename(&tmp, path).map_err(io_err(path))
 }
 
+/// Streams `write` into a temporary file beside `path`, then renames it into place, so
+/// readers never see half a file and nothing is held twice in memory.
+pub fn write_streamed(
+    path: &Path,
+    write: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> Result<(), bincode::Error>,
+) -> Result<(), RunError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    }
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    let file = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
+    let mut w = std::io::BufWriter::new(file);
+    write(&mut w).map_err(|e| RunError::Io {
+        path: tmp.clone(),
+        source: std::io::Error::other(e.to_string()),
+    })?;
+    std::io::Write::flush(&mut w).map_err(io_err(&tmp))?;
+    drop(w);
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}
+
 /// The folder of settled beds: `--bed-cache`, else `$DEMSWEEP_BED_CACHE`, else
 /// `$XDG_CACHE_HOME/demsweep/beds`, else `~/.cache/demsweep/beds`.
 pub fn default_bed_cache() -> PathBuf {
@@ -104,18 +125,7 @@ impl BedCache {
 
     /// Stores a bed (a temporary file, then a rename: readers never see half a bed).
     pub fn store(&self, spec: &RunSpec, bed: &Bed) -> Result<(), RunError> {
-        let path = self.path(spec);
-        std::fs::create_dir_all(&self.dir).map_err(io_err(&self.dir))?;
-        let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-        let file = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
-        let mut w = std::io::BufWriter::new(file);
-        bed.write_to(&mut w).map_err(|e| RunError::Io {
-            path: tmp.clone(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
-        std::io::Write::flush(&mut w).map_err(io_err(&tmp))?;
-        drop(w);
-        std::fs::rename(&tmp, &path).map_err(io_err(&path))
+        write_streamed(&self.path(spec), |w| bed.write_to(w))
     }
 
     /// The cached bed, or a new one built (calling `on_check` after every check interval)
@@ -209,7 +219,7 @@ pub fn run_penetration(
         pen.advance(opts.chunk_steps.max(1));
         if let (Some(every), Some(path)) = (opts.checkpoint_every, opts.checkpoint_path.as_ref()) {
             if last_checkpoint.elapsed().as_secs_f64() >= every && !pen.is_done() {
-                write_atomic(path, &pen.checkpoint())?;
+                write_streamed(path, |w| pen.write_checkpoint(w))?;
                 last_checkpoint = Instant::now();
             }
         }

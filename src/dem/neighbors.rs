@@ -268,8 +268,9 @@ pub fn rebuild(
             let rows = chunk * BUILD_CHUNK..((chunk + 1) * BUILD_CHUNK).min(n);
             let mut out = Chunk {
                 pair_counts: Vec::with_capacity(rows.len()),
-                partner: Vec::with_capacity(rows.len() * 8),
-                history: Vec::with_capacity(rows.len() * 8),
+                // ~4.5 listed pairs per grain in a dense bed; the vectors grow if needed
+                partner: Vec::with_capacity(rows.len() * 5),
+                history: Vec::with_capacity(rows.len() * 5),
                 body_counts: Vec::with_capacity(rows.len()),
                 body: Vec::new(),
                 body_history: Vec::new(),

@@ -236,9 +236,17 @@ impl Penetration {
 
     /// The whole state (grains, contact history, lists, sampler, curve so far) as bytes.
     pub fn checkpoint(&self) -> Vec<u8> {
-        let mut out = CHECKPOINT_MAGIC.to_vec();
-        out.extend(bincode::serialize(self).unwrap_or_default());
+        let mut out = Vec::new();
+        // Writing into a Vec cannot fail.
+        let _ = self.write_checkpoint(&mut out);
         out
+    }
+
+    /// [`Penetration::checkpoint`] streamed into a writer, so a large run is never held
+    /// twice in memory.
+    pub fn write_checkpoint(&self, mut w: impl std::io::Write) -> Result<(), bincode::Error> {
+        w.write_all(CHECKPOINT_MAGIC)?;
+        bincode::serialize_into(w, self)
     }
 
     /// Resumes from [`Penetration::checkpoint`] bytes of the same spec.
