@@ -1,47 +1,14 @@
 //! Black-box tests of `demsweep run`: the real binary on small beds.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-const BIN: &str = env!("CARGO_BIN_EXE_demsweep");
-
-/// A bed cache shared by the tests of this binary (beds are keyed, so sharing is safe).
-fn bed_cache() -> PathBuf {
-    PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("cli-bed-cache")
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
-        .join("cli")
-        .join(format!("{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn demsweep(args: &[&str]) -> Output {
-    Command::new(BIN)
-        .args(args)
-        .env("DEMSWEEP_BED_CACHE", bed_cache())
-        .env("RUST_LOG", "warn")
-        .output()
-        .unwrap()
-}
-
-/// A ~470-grain bed, fast enough for a test.
-const SMALL: &str = "[bed]\nwidth = 0.026\nlength = 0.026\nheight = 0.022\nseed = 5\n\
-                     [intruder]\nradius = 0.0045\nheight = 0.008\nvelocity = 0.05\n";
-
-fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p
-}
+mod common;
+use common::{bed_cache, demsweep, write, BIN, SMALL};
 
 #[test]
 fn bad_specs_exit_nonzero_naming_the_field_and_write_nothing() {
-    let dir = temp_dir("bad");
+    let dir = common::temp_dir("cli", "bad");
     let cases = [
         ("[bed]\nwidht = 0.3\n", "widht"),
         ("[material]\ndensity = nan\n", "material.density"),
@@ -82,7 +49,7 @@ fn bad_specs_exit_nonzero_naming_the_field_and_write_nothing() {
 
 #[test]
 fn run_writes_curve_and_run_json() {
-    let dir = temp_dir("run");
+    let dir = common::temp_dir("cli", "run");
     let spec = write(&dir, "small.toml", SMALL);
     let out = dir.join("out");
     let o = demsweep(&[
@@ -169,7 +136,7 @@ fn run_writes_curve_and_run_json() {
 
 #[test]
 fn fit_of_a_broken_curve_exits_3_with_a_reason() {
-    let dir = temp_dir("fit-bad");
+    let dir = common::temp_dir("cli", "fit-bad");
     let spec = write(&dir, "small.toml", SMALL);
     let cases = [
         ("empty.csv", String::new()),
@@ -206,7 +173,7 @@ fn fit_of_a_broken_curve_exits_3_with_a_reason() {
 /// curve, byte for byte, as a run that never stopped.
 #[test]
 fn killed_run_resumed_from_its_checkpoint_gives_the_same_curve() {
-    let dir = temp_dir("resume");
+    let dir = common::temp_dir("cli", "resume");
     let spec = write(
         &dir,
         "small.toml",
@@ -279,7 +246,7 @@ fn killed_run_resumed_from_its_checkpoint_gives_the_same_curve() {
 /// The user's first run, exactly as the README gives it: `jobs/tiny.toml`, then its fit.
 #[test]
 fn tiny_job_runs_and_fits_with_finite_numbers() {
-    let dir = temp_dir("tiny");
+    let dir = common::temp_dir("cli", "tiny");
     let job = concat!(env!("CARGO_MANIFEST_DIR"), "/jobs/tiny.toml");
     let out = dir.join("out");
     let o = demsweep(&[

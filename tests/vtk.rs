@@ -2,39 +2,12 @@
 //! read back with the VTK crate (vtkio).
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 use vtkio::model::{CellType, DataSet, Piece, PolyDataPiece, UnstructuredGridPiece, VertexNumbers};
 use vtkio::Vtk;
 
-const BIN: &str = env!("CARGO_BIN_EXE_demsweep");
-
-/// The bed cache of the CLI tests (beds are keyed, so sharing is safe and saves a settle).
-fn bed_cache() -> PathBuf {
-    PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("cli-bed-cache")
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
-        .join("vtk")
-        .join(format!("{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn demsweep(args: &[&str]) -> Output {
-    Command::new(BIN)
-        .args(args)
-        .env("DEMSWEEP_BED_CACHE", bed_cache())
-        .env("RUST_LOG", "warn")
-        .output()
-        .unwrap()
-}
-
-/// The ~470-grain bed of tests/cli.rs: L + d_max = 12 mm of travel.
-const SMALL: &str = "[bed]\nwidth = 0.026\nlength = 0.026\nheight = 0.022\nseed = 5\n\
-                     [intruder]\nradius = 0.0045\nheight = 0.008\nvelocity = 0.05\n";
+mod common;
+use common::{demsweep, SMALL};
 
 /// `(timestep, file, depth_m)` of each `<DataSet>` of a .pvd file.
 fn pvd_entries(path: &Path) -> Vec<(f64, String, f64)> {
@@ -102,7 +75,7 @@ fn point_arrays(data: &vtkio::model::Attributes) -> BTreeMap<String, (u32, Vec<f
 
 #[test]
 fn vtk_every_writes_a_readable_series_of_grains_and_intruder() {
-    let dir = temp_dir("series");
+    let dir = common::temp_dir("vtk", "series");
     let spec = dir.join("small.toml");
     std::fs::write(&spec, SMALL).unwrap();
     let out = dir.join("out");
@@ -231,7 +204,7 @@ fn vtk_every_writes_a_readable_series_of_grains_and_intruder() {
 
 #[test]
 fn bad_vtk_every_fails_and_writes_nothing() {
-    let dir = temp_dir("bad");
+    let dir = common::temp_dir("vtk", "bad");
     let spec = dir.join("small.toml");
     std::fs::write(&spec, SMALL).unwrap();
     for bad in ["0", "-0.001", "nan"] {
