@@ -626,6 +626,32 @@ fn normalise_polygon(v: &[[f64; 2]], area: f64) -> Result<Vec<[f64; 2]>, SpecErr
 mod tests {
     use super::*;
 
+    /// The README's spec reference names every field of the wire schema, so that it cannot
+    /// fall behind the code.
+    #[test]
+    fn readme_spec_reference_lists_every_field() {
+        let readme = include_str!("../README.md");
+        let (_, reference) = readme
+            .split_once("## Spec reference")
+            .expect("README has a spec reference");
+        let mut raw = RawRunSpec::default();
+        raw.intruder.vertices = Some(vec![[0.0, 0.0]]);
+        let value = serde_json::to_value(&raw).expect("serialises");
+        let sections = value.as_object().expect("an object");
+        let mut n = 0;
+        for (section, fields) in sections {
+            for field in fields.as_object().expect("a table").keys() {
+                let name = format!("`{section}.{field}`");
+                assert!(
+                    reference.contains(&name),
+                    "README spec reference lacks {name}"
+                );
+                n += 1;
+            }
+        }
+        assert_eq!(n, 23);
+    }
+
     fn polygon_area(v: &[[f64; 2]]) -> f64 {
         let n = v.len();
         (0..n)

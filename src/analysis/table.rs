@@ -95,6 +95,9 @@ pub struct GroupStats {
     pub n_runs: usize,
     /// Runs with a (linear) fit.
     pub n_fitted: usize,
+    /// Fitted runs whose breakpoint lies on a bound of the search (h0 not resolved: the
+    /// curve is too short or too noisy to place it).
+    pub n_h0_at_bound: usize,
     /// Seeds of the group's runs, ascending.
     pub seeds: Vec<u64>,
     /// Second slope k, material basis.
@@ -117,6 +120,7 @@ impl GroupStats {
         GroupStats {
             n_runs: runs.len(),
             n_fitted: fits.len(),
+            n_h0_at_bound: fits.iter().filter(|f| f.breakpoint_at_bound).count(),
             seeds,
             k: Summary::of(fits.iter().map(|f| f.slope)),
             k_bulk: Summary::of(fits.iter().filter_map(|f| f.slope_bulk)),
@@ -605,7 +609,7 @@ fn csv_line(fields: &[String]) -> String {
     line
 }
 
-const STATS_CSV_HEADERS: [&str; 14] = [
+const STATS_CSV_HEADERS: [&str; 15] = [
     "k_mean [1]",
     "k_std [1]",
     "k_bulk_mean [1]",
@@ -620,6 +624,7 @@ const STATS_CSV_HEADERS: [&str; 14] = [
     "h0_over_d_std [1]",
     "n_runs",
     "n_fitted",
+    "n_h0_at_bound",
 ];
 
 fn stats_csv(s: &GroupStats) -> Vec<String> {
@@ -637,16 +642,19 @@ fn stats_csv(s: &GroupStats) -> Vec<String> {
     }
     v.push(s.n_runs.to_string());
     v.push(s.n_fitted.to_string());
+    v.push(s.n_h0_at_bound.to_string());
     v
 }
 
-const STATS_MD_HEADER: &str = "| runs | fitted | k | k_bulk | K = lg k | K_bulk | h0/R̃ | h0/d |";
+const STATS_MD_HEADER: &str =
+    "| runs | fitted | h0 at bound | k | k_bulk | K = lg k | K_bulk | h0/R̃ | h0/d |";
 
 fn stats_md(s: &GroupStats) -> String {
     format!(
-        "| {} | {} | {} | {} | {} | {} | {} | {} |",
+        "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
         s.n_runs,
         s.n_fitted,
+        s.n_h0_at_bound,
         pm(&s.k, 2),
         pm(&s.k_bulk, 2),
         pm(&s.k_lg, 3),
@@ -674,7 +682,7 @@ impl FieldTable {
         for series in &self.series {
             let _ = writeln!(s, "## Series: {}\n", series.label);
             let _ = writeln!(s, "| {} {STATS_MD_HEADER}", self.field);
-            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
             for row in &series.rows {
                 let _ = writeln!(s, "| {} {}", cell(&row.value), stats_md(&row.stats));
             }
@@ -727,7 +735,7 @@ impl KMuTable {
                 s,
                 "| μ_pp {STATS_MD_HEADER} K paper | K fit (material) | K fit (bulk) |"
             );
-            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
             for row in &series.rows {
                 let _ = writeln!(
                     s,

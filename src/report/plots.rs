@@ -464,8 +464,36 @@ where
         .iter()
         .flat_map(|p| [p.1 - p.2, p.1 + p.2])
         .chain(paper.iter().map(|p| p.1));
-    let (k_lo, k_hi) =
+    let (data_lo, data_hi) =
         padded_range(k_values, 0.08).ok_or_else(|| ReportError::NoData("no finite K".into()))?;
+    // The fitted Eq. 10 per series and branch, kept within half a span of the data so that a
+    // line heading for k = 0 (lg k → −∞) neither runs off the chart nor flattens it.
+    let allowed = (data_hi - data_lo) * 0.5;
+    let fitted: Vec<Vec<Vec<(f64, f64)>>> = table
+        .series
+        .iter()
+        .map(|series| {
+            [Branch::Low, Branch::High]
+                .into_iter()
+                .filter_map(|branch| series.eq10_fit(basis, branch).map(|eq| (branch, eq)))
+                .map(|(branch, eq)| {
+                    grid.iter()
+                        .filter(|&&m| Branch::of(m) == branch)
+                        .filter_map(|&m| eq.k_lg(m).map(|k| (m, k)))
+                        .filter(|&(_, k)| k >= data_lo - allowed && k <= data_hi + allowed)
+                        .collect::<Vec<_>>()
+                })
+                .filter(|curve| !curve.is_empty())
+                .collect()
+        })
+        .collect();
+    let (k_lo, k_hi) = fitted
+        .iter()
+        .flatten()
+        .flatten()
+        .fold((data_lo, data_hi), |(lo, hi), &(_, k)| {
+            (lo.min(k), hi.max(k))
+        });
 
     root.fill(&WHITE).map_err(draw_err)?;
     let mut chart = ChartBuilder::on(&root)
@@ -523,24 +551,11 @@ where
             .map_err(draw_err)?
             .label(format!("{} (mean ± sd)", series.label))
             .legend(move |(x, y)| Circle::new((x, y), 4, color.filled()));
-        let mut labelled = false;
-        for branch in [Branch::Low, Branch::High] {
-            let Some(eq) = series.eq10_fit(basis, branch) else {
-                continue;
-            };
-            let curve: Vec<(f64, f64)> = grid
-                .iter()
-                .filter(|&&m| Branch::of(m) == branch)
-                .filter_map(|&m| eq.k_lg(m).map(|k| (m, k)))
-                .collect();
-            if curve.is_empty() {
-                continue;
-            }
+        for (i, curve) in fitted[si].iter().enumerate() {
             let drawn = chart
-                .draw_series(LineSeries::new(curve, color.stroke_width(2)))
+                .draw_series(LineSeries::new(curve.clone(), color.stroke_width(2)))
                 .map_err(draw_err)?;
-            if !labelled {
-                labelled = true;
+            if i == 0 {
                 drawn
                     .label(format!("{}: fitted Eq. 10", series.label))
                     .legend(move |(x, y)| {
