@@ -15,6 +15,7 @@ pub mod bed;
 pub mod contact;
 pub mod grains;
 pub mod intruder;
+pub mod lanes;
 pub mod neighbors;
 pub mod penetration;
 #[cfg(test)]
@@ -28,7 +29,7 @@ use world::Laws;
 
 /// Version of the solver's physics and protocol. Results and cached beds carry it; bump it
 /// whenever a change can alter a curve.
-pub const SOLVER_VERSION: &str = "demsweep-dem-1";
+pub const SOLVER_VERSION: &str = "demsweep-dem-2";
 
 /// Gravitational acceleration magnitude, m/s² (acting in −z).
 pub const GRAVITY: f64 = 9.81;

@@ -71,6 +71,16 @@ pub struct PairList {
     /// Scratch of the force pass (not part of the state).
     #[serde(skip)]
     pub out: Vec<PairOut>,
+    /// Scratch of the force pass: whether each pair may hold a force or a spring (it touched
+    /// in the last pass, or has a spring); `false` promises a zero `out` and `history` slot.
+    #[serde(skip)]
+    pub touched: Vec<bool>,
+    /// Scratch of the force pass: per grain, the summed force of its own row's contacts, N.
+    #[serde(skip)]
+    pub row_force: Vec<Vec3>,
+    /// Scratch of the force pass: per grain, the summed n × F_t of its own row, N.
+    #[serde(skip)]
+    pub row_cross: Vec<Vec3>,
 }
 
 impl PairList {
@@ -251,6 +261,9 @@ pub fn rebuild(
     let mut old_pairs = std::mem::take(pairs);
     let mut old_bodies = std::mem::take(bodies);
     old_pairs.out = Vec::new();
+    old_pairs.row_force = Vec::new();
+    old_pairs.touched = Vec::new();
+    old_pairs.row_cross = Vec::new();
     old_bodies.out = Vec::new();
     let grains_ref = &*grains;
 
@@ -392,6 +405,9 @@ pub fn rebuild(
 
     *pairs = PairList {
         out: vec![PairOut::default(); partner.len()],
+        touched: history.iter().map(|h| *h != Vec3::ZERO).collect(),
+        row_force: vec![Vec3::ZERO; n],
+        row_cross: vec![Vec3::ZERO; n],
         offsets,
         partner,
         history,

@@ -15,11 +15,11 @@
 //! threads.
 
 use super::contact::{
-    contact_physics, hertz_mindlin, relative_velocity_body, relative_velocity_pair, sphere_plane,
-    sphere_sphere, ContactLaw,
+    contact_physics, hertz_mindlin, relative_velocity_body, sphere_plane, ContactLaw,
 };
 use super::grains::Grains;
 use super::intruder::{Face, Intruder};
+use super::lanes::{pair_law, Batch, LANES};
 use super::neighbors::{rebuild, BodyList, BodyOut, PairList, PairOut, Wall, INTRUDER};
 use super::vec3::Vec3;
 use rayon::prelude::*;
@@ -131,6 +131,14 @@ impl World {
     /// Re-creates the scratch buffers after deserialisation.
     pub fn restore_scratch(&mut self) {
         self.pairs.out = vec![PairOut::default(); self.pairs.partner.len()];
+        self.pairs.touched = self
+            .pairs
+            .history
+            .iter()
+            .map(|h| *h != Vec3::ZERO)
+            .collect();
+        self.pairs.row_force = vec![Vec3::ZERO; self.grains.len()];
+        self.pairs.row_cross = vec![Vec3::ZERO; self.grains.len()];
         self.bodies.out = vec![BodyOut::default(); self.bodies.body.len()];
     }
 
@@ -283,7 +291,14 @@ impl World {
             dt: self.dt,
         };
         let n = g.len();
-        pair_rows(&ctx, 0..n, &mut self.pairs.history, &mut self.pairs.out);
+        let slots = PairSlots {
+            history: &mut self.pairs.history,
+            out: &mut self.pairs.out,
+            touched: &mut self.pairs.touched,
+            row_force: &mut self.pairs.row_force,
+            row_cross: &mut self.pairs.row_cross,
+        };
+        pair_rows(&ctx, 0..n, slots);
 
         let walls = &self.walls;
         let intruder = self.intruder.as_ref();
@@ -327,11 +342,8 @@ impl World {
                         f -= o.force;
                         cross += o.cross;
                     }
-                    for p in pairs.offsets[i]..pairs.offsets[i + 1] {
-                        let o = &pairs.out[p as usize];
-                        f += o.force;
-                        cross += o.cross;
-                    }
+                    f += pairs.row_force[i];
+                    cross += pairs.row_cross[i];
                     for q in bodies.offsets[i]..bodies.offsets[i + 1] {
                         let o = &bodies.out[q as usize];
                         f += o.force;
@@ -364,66 +376,150 @@ struct PairCtx<'a> {
     dt: f64,
 }
 
-/// The pair pass over `rows` of the half list; `history` and `out` are those rows' slots.
-/// Splits the rows in halves on the rayon pool down to [`PAIR_ROWS`].
-fn pair_rows(ctx: &PairCtx, rows: Range<usize>, history: &mut [Vec3], out: &mut [PairOut]) {
+/// What the pair pass writes for a range of rows: each listed pair's slots and each row's
+/// sums (the force and n × F_t of the row's contacts on its grain, partners ascending).
+struct PairSlots<'a> {
+    history: &'a mut [Vec3],
+    out: &'a mut [PairOut],
+    touched: &'a mut [bool],
+    row_force: &'a mut [Vec3],
+    row_cross: &'a mut [Vec3],
+}
+
+impl PairSlots<'_> {
+    /// Splits at row `rows_at` and listed pair `pairs_at` (both relative to the start).
+    fn split_at(&mut self, rows_at: usize, pairs_at: usize) -> (PairSlots<'_>, PairSlots<'_>) {
+        let (h1, h2) = self.history.split_at_mut(pairs_at);
+        let (o1, o2) = self.out.split_at_mut(pairs_at);
+        let (t1, t2) = self.touched.split_at_mut(pairs_at);
+        let (f1, f2) = self.row_force.split_at_mut(rows_at);
+        let (c1, c2) = self.row_cross.split_at_mut(rows_at);
+        (
+            PairSlots {
+                history: h1,
+                out: o1,
+                touched: t1,
+                row_force: f1,
+                row_cross: c1,
+            },
+            PairSlots {
+                history: h2,
+                out: o2,
+                touched: t2,
+                row_force: f2,
+                row_cross: c2,
+            },
+        )
+    }
+}
+
+/// The closed contacts of a leaf of the pair pass, waiting for the lane law: their slots
+/// (relative to the leaf's first pair), rows (relative to its first row), and the batch.
+struct Closed {
+    slot: [u32; LANES],
+    row: [u32; LANES],
+    len: usize,
+    batch: Batch,
+}
+
+/// The pair pass over `rows` of the half list. Splits the rows in halves on the rayon pool
+/// down to [`PAIR_ROWS`].
+///
+/// A leaf sweeps its pairs once to find the closed contacts (no branch per pair: which half
+/// of the listed pairs is open is unpredictable), clearing the springs of open pairs; closed
+/// contacts are gathered [`LANES`] at a time into a structure of arrays for the lane law
+/// ([`pair_law`]), and the results scattered back to the pair slots and the row sums in
+/// list order.
+fn pair_rows(ctx: &PairCtx, rows: Range<usize>, mut slots: PairSlots) {
     if rows.len() > PAIR_ROWS {
         let mid = rows.start + rows.len() / 2;
         let split = (ctx.offsets[mid] - ctx.offsets[rows.start]) as usize;
-        let (h1, h2) = history.split_at_mut(split);
-        let (o1, o2) = out.split_at_mut(split);
+        let (s1, s2) = slots.split_at(mid - rows.start, split);
         rayon::join(
-            || pair_rows(ctx, rows.start..mid, h1, o1),
-            || pair_rows(ctx, mid..rows.end, h2, o2),
+            || pair_rows(ctx, rows.start..mid, s1),
+            || pair_rows(ctx, mid..rows.end, s2),
         );
         return;
     }
     if rows.is_empty() {
         return;
     }
+    let row_base = rows.start;
     let base = ctx.offsets[rows.start] as usize;
+    slots.row_force.fill(Vec3::ZERO);
+    slots.row_cross.fill(Vec3::ZERO);
+    let mut closed = Closed {
+        slot: [0; LANES],
+        row: [0; LANES],
+        len: 0,
+        batch: Batch::default(),
+    };
     for i in rows {
-        let (xi, ri, mi) = (ctx.pos[i], ctx.radius[i], ctx.mass[i]);
-        let (vi, wi) = (ctx.vel[i], ctx.omega[i]);
+        let (xi, ri) = (ctx.pos[i], ctx.radius[i]);
         for p in ctx.offsets[i] as usize..ctx.offsets[i + 1] as usize {
             let j = ctx.partner[p] as usize;
             let slot = p - base;
-            let rj = ctx.radius[j];
-            match sphere_sphere(xi, ctx.pos[j], ri, rj) {
-                None => {
-                    history[slot] = Vec3::ZERO;
-                    out[slot] = PairOut::default();
-                }
-                Some(touch) => {
-                    let mj = ctx.mass[j];
-                    let r_eff = ri * rj / (ri + rj);
-                    let m_eff = mi * mj / (mi + mj);
-                    let phys = contact_physics(ctx.law, r_eff, m_eff, touch.overlap);
-                    let v_rel = relative_velocity_pair(
-                        vi,
-                        ctx.vel[j],
-                        wi,
-                        ctx.omega[j],
-                        ri,
-                        rj,
-                        touch.normal,
-                    );
-                    let f = hertz_mindlin(
-                        ctx.law,
-                        &phys,
-                        touch.normal,
-                        v_rel,
-                        &mut history[slot],
-                        ctx.dt,
-                    );
-                    out[slot] = PairOut {
-                        force: f.force,
-                        cross: touch.normal.cross(f.tangential),
-                    };
-                }
+            let rsum = ri + ctx.radius[j];
+            let r2 = (xi - ctx.pos[j]).norm2();
+            let touching = r2 < rsum * rsum && r2 != 0.0;
+            // A contact that has just opened: clear its slot and spring (rare, so the
+            // branch is predictable).
+            let just_opened = slots.touched[slot] as u8 > touching as u8;
+            if just_opened {
+                slots.history[slot] = Vec3::ZERO;
+                slots.out[slot] = PairOut::default();
+            }
+            slots.touched[slot] = touching;
+            closed.slot[closed.len] = slot as u32;
+            closed.row[closed.len] = (i - row_base) as u32;
+            closed.len += touching as usize;
+            if closed.len == LANES {
+                pair_batch(ctx, row_base, base, &mut closed, &mut slots);
             }
         }
     }
+    pair_batch(ctx, row_base, base, &mut closed, &mut slots);
+}
+
+/// Gathers the buffered closed contacts into the batch, applies the lane law, scatters the
+/// forces back (pair slots, row sums in list order) and empties the buffer.
+fn pair_batch(
+    ctx: &PairCtx,
+    row_base: usize,
+    base: usize,
+    closed: &mut Closed,
+    slots: &mut PairSlots,
+) {
+    let n = closed.len;
+    let b = &mut closed.batch;
+    for k in 0..n {
+        let slot = closed.slot[k] as usize;
+        let i = row_base + closed.row[k] as usize;
+        let j = ctx.partner[base + slot] as usize;
+        let (ri, rj) = (ctx.radius[i], ctx.radius[j]);
+        let d = ctx.pos[i] - ctx.pos[j];
+        let dv = ctx.vel[i] - ctx.vel[j];
+        let w = ctx.omega[i] * ri + ctx.omega[j] * rj;
+        let h = slots.history[slot];
+        (b.dx[k], b.dy[k], b.dz[k]) = (d.x, d.y, d.z);
+        (b.ri[k], b.rj[k]) = (ri, rj);
+        (b.mi[k], b.mj[k]) = (ctx.mass[i], ctx.mass[j]);
+        (b.vx[k], b.vy[k], b.vz[k]) = (dv.x, dv.y, dv.z);
+        (b.wx[k], b.wy[k], b.wz[k]) = (w.x, w.y, w.z);
+        (b.hx[k], b.hy[k], b.hz[k]) = (h.x, h.y, h.z);
+    }
+    pair_law(ctx.law, ctx.dt, b, n);
+    for k in 0..n {
+        let slot = closed.slot[k] as usize;
+        let row = closed.row[k] as usize;
+        let force = Vec3::new(b.fx[k], b.fy[k], b.fz[k]);
+        let cross = Vec3::new(b.cx[k], b.cy[k], b.cz[k]);
+        slots.history[slot] = Vec3::new(b.hx[k], b.hy[k], b.hz[k]);
+        slots.out[slot] = PairOut { force, cross };
+        slots.row_force[row] += force;
+        slots.row_cross[row] += cross;
+    }
+    closed.len = 0;
 }
 
 /// One grain–body contact: geometry by body kind, then the shared physics and law.
