@@ -176,16 +176,25 @@ impl Penetration {
     /// Runs up to `max_steps` more steps (fewer at the end). Infallible.
     pub fn advance(&mut self, max_steps: u64) {
         let end = (self.steps_done + max_steps).min(self.steps_total);
-        while self.steps_done < end {
-            self.world.step();
-            self.steps_done += 1;
-            let depth = self.depth();
-            self.window.add(depth, &self.world.load);
-            if self.window.steps == self.window_steps || self.steps_done == self.steps_total {
-                self.curve.samples.push(self.window.sample());
-                self.window = Window::default();
+        let Penetration {
+            world,
+            surface_z,
+            steps_total,
+            steps_done,
+            window_steps,
+            window,
+            curve,
+            ..
+        } = self;
+        world.run_observed(end - *steps_done, |load, intruder| {
+            *steps_done += 1;
+            let depth = intruder.map_or(0.0, |i| *surface_z - i.bottom_z);
+            window.add(depth, load);
+            if window.steps == *window_steps || *steps_done == *steps_total {
+                curve.samples.push(window.sample());
+                *window = Window::default();
             }
-        }
+        });
     }
 
     fn depth(&self) -> f64 {

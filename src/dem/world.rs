@@ -110,7 +110,7 @@ impl World {
             load: IntruderLoad::default(),
         };
         w.rebuild_lists();
-        w.force_pass(None);
+        w.force_pass(None, None);
         w
     }
 
@@ -223,14 +223,63 @@ impl World {
 
     /// One time step. Infallible.
     pub fn step(&mut self) {
+        self.run(1);
+    }
+
+    /// Evaluates every contact force once, without moving anything (benchmarks: the
+    /// tangential springs advance as in a step, so this is not for use mid-run).
+    pub fn evaluate_forces(&mut self) {
+        self.force_pass(None, None);
+    }
+
+    /// Advances `n` steps.
+    pub fn run(&mut self, n: u64) {
+        self.run_observed(n, |_, _| {});
+    }
+
+    /// Advances `n` steps, calling `after_step` after each with that step's intruder load
+    /// and the intruder. Infallible.
+    ///
+    /// Between two steps of one call the closing half kick of the first, the opening half
+    /// kick and the drift of the next run in one pass over the grains (the same operations in
+    /// the same order as separate passes, so the same bits); the world is whole again when
+    /// the call returns.
+    pub fn run_observed(
+        &mut self,
+        n: u64,
+        mut after_step: impl FnMut(&IntruderLoad, Option<&Intruder>),
+    ) {
+        if n == 0 {
+            return;
+        }
+        let half = 0.5 * self.dt;
+        let mut max_disp2 = self.kick_drift(half);
+        for s in 0..n {
+            let mut intruder_moved = 0.0;
+            if let Some(intr) = self.intruder.as_mut() {
+                intr.advance(self.dt);
+                intruder_moved = (intr.bottom_z - self.ref_intruder_z).abs();
+            }
+            let limit = 0.5 * self.skin;
+            if max_disp2 > limit * limit || intruder_moved > limit {
+                self.rebuild_lists();
+            }
+            let next = (s + 1 < n).then_some(half);
+            max_disp2 = self.force_pass(Some(half), next);
+            self.steps += 1;
+            after_step(&self.load, self.intruder.as_ref());
+        }
+    }
+
+    /// The opening half kick and the drift of a step; returns the largest squared
+    /// displacement since the last rebuild, m².
+    fn kick_drift(&mut self, half: f64) -> f64 {
         let dt = self.dt;
-        let half = 0.5 * dt;
         let g = &mut self.grains;
         let ref_pos = &self.ref_pos;
         let (force, torque, inv_mass, inv_inertia) =
             (&g.force, &g.torque, &g.inv_mass, &g.inv_inertia);
-        let max_disp2 = g
-            .pos
+        g.pos
             .par_chunks_mut(GRAIN_CHUNK)
             .zip(g.vel.par_chunks_mut(GRAIN_CHUNK))
             .zip(g.omega.par_chunks_mut(GRAIN_CHUNK))
@@ -247,37 +296,14 @@ impl World {
                 }
                 m
             })
-            .reduce(|| 0.0, f64::max);
-
-        let mut intruder_moved = 0.0;
-        if let Some(intr) = self.intruder.as_mut() {
-            intr.advance(dt);
-            intruder_moved = (intr.bottom_z - self.ref_intruder_z).abs();
-        }
-        let limit = 0.5 * self.skin;
-        if max_disp2 > limit * limit || intruder_moved > limit {
-            self.rebuild_lists();
-        }
-        self.force_pass(Some(half));
-        self.steps += 1;
+            .reduce(|| 0.0, f64::max)
     }
 
-    /// Evaluates every contact force once, without moving anything (benchmarks: the
-    /// tangential springs advance as in a step, so this is not for use mid-run).
-    pub fn evaluate_forces(&mut self) {
-        self.force_pass(None);
-    }
-
-    /// Advances `n` steps.
-    pub fn run(&mut self, n: u64) {
-        for _ in 0..n {
-            self.step();
-        }
-    }
-
-    /// Computes every contact force, gathers them per grain (plus gravity) and, with
-    /// `Some(half_dt)`, applies the closing half kick.
-    fn force_pass(&mut self, kick: Option<f64>) {
+    /// Computes every contact force, gathers them per grain (plus gravity), with
+    /// `Some(half_dt)` applies the closing half kick, and with `next = Some(half_dt)` the
+    /// next step's opening half kick and drift. Returns the largest squared displacement
+    /// since the last rebuild after that drift (0 without it), m².
+    fn force_pass(&mut self, kick: Option<f64>, next: Option<f64>) -> f64 {
         let g = &self.grains;
         let ctx = PairCtx {
             offsets: &self.pairs.offsets,
@@ -300,67 +326,167 @@ impl World {
         };
         pair_rows(&ctx, 0..n, slots);
 
-        let walls = &self.walls;
-        let intruder = self.intruder.as_ref();
-        let laws = &self.laws;
-        let dt = self.dt;
-        let b = &mut self.bodies;
-        b.out
-            .par_chunks_mut(GRAIN_CHUNK)
-            .zip(b.history.par_chunks_mut(GRAIN_CHUNK))
-            .enumerate()
-            .for_each(|(c, (out, hist))| {
-                let base = c * GRAIN_CHUNK;
-                for k in 0..out.len() {
-                    let grain = b.grain[base + k] as usize;
-                    let body = b.body[base + k];
-                    out[k] = body_contact(g, grain, body, walls, intruder, laws, dt, &mut hist[k]);
-                }
-            });
-
-        // Gather per grain, partners ascending, then bodies; then the closing kick.
-        let pairs = &self.pairs;
-        let bodies = &self.bodies;
-        let gravity = self.gravity;
         let g = &mut self.grains;
-        let (mass, radius, inv_mass, inv_inertia) =
-            (&g.mass, &g.radius, &g.inv_mass, &g.inv_inertia);
-        g.force
-            .par_chunks_mut(GRAIN_CHUNK)
-            .zip(g.torque.par_chunks_mut(GRAIN_CHUNK))
-            .zip(g.vel.par_chunks_mut(GRAIN_CHUNK))
-            .zip(g.omega.par_chunks_mut(GRAIN_CHUNK))
-            .enumerate()
-            .for_each(|(c, (((force, torque), vel), omega))| {
-                let base = c * GRAIN_CHUNK;
-                for k in 0..force.len() {
-                    let i = base + k;
-                    let mut f = gravity * mass[i];
-                    let mut cross = Vec3::ZERO;
-                    for q in pairs.rev_offsets[i]..pairs.rev_offsets[i + 1] {
-                        let o = &pairs.out[pairs.rev_pair[q as usize] as usize];
-                        f -= o.force;
-                        cross += o.cross;
-                    }
-                    f += pairs.row_force[i];
-                    cross += pairs.row_cross[i];
-                    for q in bodies.offsets[i]..bodies.offsets[i + 1] {
-                        let o = &bodies.out[q as usize];
-                        f += o.force;
-                        cross += o.cross;
-                    }
-                    let t = cross * (-radius[i]);
-                    force[k] = f;
-                    torque[k] = t;
-                    if let Some(h) = kick {
-                        vel[k] += f * (h * inv_mass[i]);
-                        omega[k] += t * (h * inv_inertia[i]);
-                    }
-                }
-            });
-
+        let ctx = GatherCtx {
+            pairs: &self.pairs,
+            body_offsets: &self.bodies.offsets,
+            body: &self.bodies.body,
+            walls: &self.walls,
+            intruder: self.intruder.as_ref(),
+            laws: &self.laws,
+            gravity: self.gravity,
+            dt: self.dt,
+            kick,
+            next,
+            radius: &g.radius,
+            mass: &g.mass,
+            inv_mass: &g.inv_mass,
+            inv_inertia: &g.inv_inertia,
+            ref_pos: &self.ref_pos,
+        };
+        let slots = GatherSlots {
+            pos: &mut g.pos,
+            vel: &mut g.vel,
+            omega: &mut g.omega,
+            force: &mut g.force,
+            torque: &mut g.torque,
+            body_out: &mut self.bodies.out,
+            body_history: &mut self.bodies.history,
+        };
+        let max_disp2 = gather_rows(&ctx, 0..n, slots);
         self.load = intruder_load(&self.bodies);
+        max_disp2
     }
+}
+
+/// Grains per task in the gather pass.
+const GATHER_ROWS: usize = 256;
+
+/// Everything the gather pass reads.
+struct GatherCtx<'a> {
+    pairs: &'a PairList,
+    body_offsets: &'a [u32],
+    body: &'a [u8],
+    walls: &'a [Wall],
+    intruder: Option<&'a Intruder>,
+    laws: &'a Laws,
+    gravity: Vec3,
+    dt: f64,
+    kick: Option<f64>,
+    next: Option<f64>,
+    radius: &'a [f64],
+    mass: &'a [f64],
+    inv_mass: &'a [f64],
+    inv_inertia: &'a [f64],
+    ref_pos: &'a [Vec3],
+}
+
+/// What the gather pass writes for a range of grains (and their body contacts).
+struct GatherSlots<'a> {
+    pos: &'a mut [Vec3],
+    vel: &'a mut [Vec3],
+    omega: &'a mut [Vec3],
+    force: &'a mut [Vec3],
+    torque: &'a mut [Vec3],
+    body_out: &'a mut [BodyOut],
+    body_history: &'a mut [Vec3],
+}
+
+impl GatherSlots<'_> {
+    /// Splits at grain `rows_at` and body contact `bodies_at` (both relative).
+    fn split_at(&mut self, rows_at: usize, bodies_at: usize) -> (GatherSlots<'_>, GatherSlots<'_>) {
+        let (p1, p2) = self.pos.split_at_mut(rows_at);
+        let (v1, v2) = self.vel.split_at_mut(rows_at);
+        let (w1, w2) = self.omega.split_at_mut(rows_at);
+        let (f1, f2) = self.force.split_at_mut(rows_at);
+        let (t1, t2) = self.torque.split_at_mut(rows_at);
+        let (o1, o2) = self.body_out.split_at_mut(bodies_at);
+        let (h1, h2) = self.body_history.split_at_mut(bodies_at);
+        (
+            GatherSlots {
+                pos: p1,
+                vel: v1,
+                omega: w1,
+                force: f1,
+                torque: t1,
+                body_out: o1,
+                body_history: h1,
+            },
+            GatherSlots {
+                pos: p2,
+                vel: v2,
+                omega: w2,
+                force: f2,
+                torque: t2,
+                body_out: o2,
+                body_history: h2,
+            },
+        )
+    }
+}
+
+/// The gather pass over grains `rows`: each grain's body contacts (walls, intruder), then
+/// its force and torque summed in a fixed order (gravity, the pairs where it is the upper
+/// partner ascending, its own row, its bodies), the kicks and the drift. Returns the largest
+/// squared displacement since the last rebuild after the drift, m².
+fn gather_rows(ctx: &GatherCtx, rows: Range<usize>, mut slots: GatherSlots) -> f64 {
+    if rows.len() > GATHER_ROWS {
+        let mid = rows.start + rows.len() / 2;
+        let split = (ctx.body_offsets[mid] - ctx.body_offsets[rows.start]) as usize;
+        let (s1, s2) = slots.split_at(mid - rows.start, split);
+        let (a, b) = rayon::join(
+            || gather_rows(ctx, rows.start..mid, s1),
+            || gather_rows(ctx, mid..rows.end, s2),
+        );
+        return a.max(b);
+    }
+    let row_base = rows.start;
+    let body_base = ctx.body_offsets.get(rows.start).map_or(0, |&o| o as usize);
+    let pairs = ctx.pairs;
+    let mut max_disp2 = 0.0f64;
+    for i in rows {
+        let k = i - row_base;
+        let (r, m) = (ctx.radius[i], ctx.mass[i]);
+        let mut f = ctx.gravity * m;
+        let mut cross = Vec3::ZERO;
+        for q in pairs.rev_offsets[i]..pairs.rev_offsets[i + 1] {
+            let o = &pairs.out[pairs.rev_pair[q as usize] as usize];
+            f -= o.force;
+            cross += o.cross;
+        }
+        f += pairs.row_force[i];
+        cross += pairs.row_cross[i];
+        for q in ctx.body_offsets[i] as usize..ctx.body_offsets[i + 1] as usize {
+            let slot = q - body_base;
+            let o = body_contact(
+                ctx,
+                slots.pos[k],
+                r,
+                m,
+                slots.vel[k],
+                slots.omega[k],
+                ctx.body[q],
+                &mut slots.body_history[slot],
+            );
+            slots.body_out[slot] = o;
+            f += o.force;
+            cross += o.cross;
+        }
+        let t = cross * (-r);
+        slots.force[k] = f;
+        slots.torque[k] = t;
+        if let Some(h) = ctx.kick {
+            slots.vel[k] += f * (h * ctx.inv_mass[i]);
+            slots.omega[k] += t * (h * ctx.inv_inertia[i]);
+        }
+        if let Some(h) = ctx.next {
+            slots.vel[k] += f * (h * ctx.inv_mass[i]);
+            slots.omega[k] += t * (h * ctx.inv_inertia[i]);
+            slots.pos[k] += slots.vel[k] * ctx.dt;
+            max_disp2 = max_disp2.max((slots.pos[k] - ctx.ref_pos[i]).norm2());
+        }
+    }
+    max_disp2
 }
 
 /// Everything the pair pass reads.
@@ -418,7 +544,6 @@ impl PairSlots<'_> {
 struct Closed {
     slot: [u32; LANES],
     row: [u32; LANES],
-    len: usize,
     batch: Batch,
 }
 
@@ -451,9 +576,10 @@ fn pair_rows(ctx: &PairCtx, rows: Range<usize>, mut slots: PairSlots) {
     let mut closed = Closed {
         slot: [0; LANES],
         row: [0; LANES],
-        len: 0,
         batch: Batch::default(),
     };
+    // Kept out of `closed` so that it stays in a register.
+    let mut n_closed = 0;
     for i in rows {
         let (xi, ri) = (ctx.pos[i], ctx.radius[i]);
         for p in ctx.offsets[i] as usize..ctx.offsets[i + 1] as usize {
@@ -470,27 +596,28 @@ fn pair_rows(ctx: &PairCtx, rows: Range<usize>, mut slots: PairSlots) {
                 slots.out[slot] = PairOut::default();
             }
             slots.touched[slot] = touching;
-            closed.slot[closed.len] = slot as u32;
-            closed.row[closed.len] = (i - row_base) as u32;
-            closed.len += touching as usize;
-            if closed.len == LANES {
-                pair_batch(ctx, row_base, base, &mut closed, &mut slots);
+            closed.slot[n_closed] = slot as u32;
+            closed.row[n_closed] = (i - row_base) as u32;
+            n_closed += touching as usize;
+            if n_closed == LANES {
+                pair_batch(ctx, row_base, base, &mut closed, n_closed, &mut slots);
+                n_closed = 0;
             }
         }
     }
-    pair_batch(ctx, row_base, base, &mut closed, &mut slots);
+    pair_batch(ctx, row_base, base, &mut closed, n_closed, &mut slots);
 }
 
-/// Gathers the buffered closed contacts into the batch, applies the lane law, scatters the
-/// forces back (pair slots, row sums in list order) and empties the buffer.
+/// Gathers the `n` buffered closed contacts into the batch, applies the lane law, scatters
+/// the forces back (pair slots, row sums in list order).
 fn pair_batch(
     ctx: &PairCtx,
     row_base: usize,
     base: usize,
     closed: &mut Closed,
+    n: usize,
     slots: &mut PairSlots,
 ) {
-    let n = closed.len;
     let b = &mut closed.batch;
     for k in 0..n {
         let slot = closed.slot[k] as usize;
@@ -519,25 +646,26 @@ fn pair_batch(
         slots.row_force[row] += force;
         slots.row_cross[row] += cross;
     }
-    closed.len = 0;
 }
 
-/// One grain–body contact: geometry by body kind, then the shared physics and law.
+/// One grain–body contact: geometry by body kind, then the shared physics and law. The
+/// grain: centre `c` (m), radius `r` (m), mass `m` (kg), velocity `v` (m/s), spin `w`
+/// (rad/s); `xi` its spring against the body (m).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn body_contact(
-    g: &Grains,
-    grain: usize,
+    ctx: &GatherCtx,
+    c: Vec3,
+    r: f64,
+    m: f64,
+    v: Vec3,
+    w: Vec3,
     body: u8,
-    walls: &[Wall],
-    intruder: Option<&Intruder>,
-    laws: &Laws,
-    dt: f64,
     xi: &mut Vec3,
 ) -> BodyOut {
-    let (c, r) = (g.pos[grain], g.radius[grain]);
+    let laws = ctx.laws;
     let (touch, law, v_body, face, face_normal) = if body == INTRUDER {
-        let Some(intr) = intruder else {
+        let Some(intr) = ctx.intruder else {
             *xi = Vec3::ZERO;
             return BodyOut::default();
         };
@@ -555,7 +683,7 @@ fn body_contact(
             }
         }
     } else {
-        let wall = walls[body as usize];
+        let wall = ctx.walls[body as usize];
         match sphere_plane(c, r, wall.point, wall.normal) {
             Some(t) => (t, &laws.wall, Vec3::ZERO, None, Vec3::ZERO),
             None => {
@@ -564,9 +692,9 @@ fn body_contact(
             }
         }
     };
-    let phys = contact_physics(law, r, g.mass[grain], touch.overlap);
-    let v_rel = relative_velocity_body(g.vel[grain], g.omega[grain], r, touch.normal, v_body);
-    let f = hertz_mindlin(law, &phys, touch.normal, v_rel, xi, dt);
+    let phys = contact_physics(law, r, m, touch.overlap);
+    let v_rel = relative_velocity_body(v, w, r, touch.normal, v_body);
+    let f = hertz_mindlin(law, &phys, touch.normal, v_rel, xi, ctx.dt);
     BodyOut {
         force: f.force,
         cross: touch.normal.cross(f.tangential),
@@ -612,6 +740,30 @@ mod tests {
     /// A quarter turn about z, exact in floating point.
     fn quarter_turn(v: Vec3) -> Vec3 {
         Vec3::new(-v.y, v.x, v.z)
+    }
+
+    /// `run(n)` fuses the closing kick of a step with the drift of the next; the result is
+    /// that of n separate steps to the bit.
+    #[test]
+    fn fused_steps_equal_single_steps_bit_for_bit() {
+        let mut fused = small_bed().world.clone();
+        let mut single = fused.clone();
+        // stir the bed so that contacts open, close and slide
+        for v in fused.grains.vel.iter_mut() {
+            *v = Vec3::new(0.15, -0.1, 0.3);
+        }
+        let rebuilds = fused.rebuilds;
+        single.grains.vel.clone_from(&fused.grains.vel);
+        fused.run(200);
+        for _ in 0..200 {
+            single.step();
+        }
+        assert!(
+            fused.rebuilds > rebuilds,
+            "the stirred bed rebuilds its lists"
+        );
+        assert_eq!(fused.grains, single.grains);
+        assert_eq!(fused.springs_by_id(), single.springs_by_id());
     }
 
     /// A rebuild re-sorts the grains (new indices) and must carry every loaded tangential
