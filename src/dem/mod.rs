@@ -29,7 +29,7 @@ use world::Laws;
 
 /// Version of the solver's physics and protocol. Results and cached beds carry it; bump it
 /// whenever a change can alter a curve.
-pub const SOLVER_VERSION: &str = "demsweep-dem-2";
+pub const SOLVER_VERSION: &str = "demsweep-dem-3";
 
 /// Gravitational acceleration magnitude, m/s² (acting in −z).
 pub const GRAVITY: f64 = 9.81;

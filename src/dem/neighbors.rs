@@ -65,10 +65,17 @@ pub struct PairList {
     pub partner: Vec<u32>,
     /// Tangential spring ξ of each pair (i's against j), m; zero when open.
     pub history: Vec<Vec3>,
-    /// Reverse index: for grain j, the pairs (ascending) where it is the upper partner.
+    /// Reverse index (derived from `partner`, rebuilt on load): for grain j, its slots
+    /// `rev_offsets[j]..rev_offsets[j + 1]` of `out` are the pairs where it is the upper
+    /// partner, ascending.
+    #[serde(skip)]
     pub rev_offsets: Vec<u32>,
-    pub rev_pair: Vec<u32>,
-    /// Scratch of the force pass (not part of the state).
+    /// Reverse index: the slot of each pair in `out` (a permutation of 0..len).
+    #[serde(skip)]
+    pub rev_slot: Vec<u32>,
+    /// Scratch of the force pass (not part of the state), in reverse order: pair p's result
+    /// is `out[rev_slot[p]]`, so that each grain gathers its upper-partner pairs from one
+    /// contiguous run.
     #[serde(skip)]
     pub out: Vec<PairOut>,
     /// Scratch of the force pass: whether each pair may hold a force or a spring (it touched
@@ -154,6 +161,26 @@ impl Grid {
     fn index(&self, c: [usize; 3]) -> usize {
         (c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]
     }
+}
+
+/// The reverse index of a half list of `n` grains: per grain j the start of its run of
+/// slots (pairs where j is the upper partner, ascending), and each pair's slot. The slots
+/// are a permutation of 0..partner.len() by construction (a counting sort).
+pub fn reverse_index(partner: &[u32], n: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut rev_offsets = vec![0u32; n + 1];
+    for &j in partner {
+        rev_offsets[j as usize + 1] += 1;
+    }
+    for k in 0..n {
+        rev_offsets[k + 1] += rev_offsets[k];
+    }
+    let mut fill = rev_offsets.clone();
+    let mut rev_slot = vec![0u32; partner.len()];
+    for (p, &j) in partner.iter().enumerate() {
+        rev_slot[p] = fill[j as usize];
+        fill[j as usize] += 1;
+    }
+    (rev_offsets, rev_slot)
 }
 
 /// Sorts grains by cell, rebuilds both lists and carries the contact history over.
@@ -388,21 +415,7 @@ pub fn rebuild(
         body_history.extend_from_slice(&c.body_history);
     }
 
-    // Reverse index, pairs ascending for each upper partner.
-    let mut rev_offsets = vec![0u32; n + 1];
-    for &j in &partner {
-        rev_offsets[j as usize + 1] += 1;
-    }
-    for k in 0..n {
-        rev_offsets[k + 1] += rev_offsets[k];
-    }
-    let mut fill = rev_offsets.clone();
-    let mut rev_pair = vec![0u32; partner.len()];
-    for (p, &j) in partner.iter().enumerate() {
-        rev_pair[fill[j as usize] as usize] = p as u32;
-        fill[j as usize] += 1;
-    }
-
+    let (rev_offsets, rev_slot) = reverse_index(&partner, n);
     *pairs = PairList {
         out: vec![PairOut::default(); partner.len()],
         touched: history.iter().map(|h| *h != Vec3::ZERO).collect(),
@@ -412,7 +425,7 @@ pub fn rebuild(
         partner,
         history,
         rev_offsets,
-        rev_pair,
+        rev_slot,
     };
     *bodies = BodyList {
         out: vec![BodyOut::default(); body.len()],

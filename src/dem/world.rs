@@ -20,7 +20,9 @@ use super::contact::{
 use super::grains::Grains;
 use super::intruder::{Face, Intruder};
 use super::lanes::{pair_law, Batch, LANES};
-use super::neighbors::{rebuild, BodyList, BodyOut, PairList, PairOut, Wall, INTRUDER};
+use super::neighbors::{
+    rebuild, reverse_index, BodyList, BodyOut, PairList, PairOut, Wall, INTRUDER,
+};
 use super::vec3::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -130,6 +132,9 @@ impl World {
 
     /// Re-creates the scratch buffers after deserialisation.
     pub fn restore_scratch(&mut self) {
+        let (rev_offsets, rev_slot) = reverse_index(&self.pairs.partner, self.grains.len());
+        self.pairs.rev_offsets = rev_offsets;
+        self.pairs.rev_slot = rev_slot;
         self.pairs.out = vec![PairOut::default(); self.pairs.partner.len()];
         self.pairs.touched = self
             .pairs
@@ -149,12 +154,7 @@ impl World {
 
     /// Number of closed grain–grain contacts in the last force pass.
     pub fn closed_pair_contacts(&self) -> usize {
-        self.pairs
-            .out
-            .iter()
-            .zip(&self.pairs.history)
-            .filter(|(o, h)| o.force != Vec3::ZERO || **h != Vec3::ZERO)
-            .count()
+        self.pairs.touched.iter().filter(|&&t| t).count()
     }
 
     /// Total force the grains exert on wall `w` in the last force pass, N (a bed pushes
@@ -308,6 +308,7 @@ impl World {
         let ctx = PairCtx {
             offsets: &self.pairs.offsets,
             partner: &self.pairs.partner,
+            rev_slot: &self.pairs.rev_slot,
             pos: &g.pos,
             vel: &g.vel,
             omega: &g.omega,
@@ -319,7 +320,7 @@ impl World {
         let n = g.len();
         let slots = PairSlots {
             history: &mut self.pairs.history,
-            out: &mut self.pairs.out,
+            out: PairOutSlots::new(&mut self.pairs.out),
             touched: &mut self.pairs.touched,
             row_force: &mut self.pairs.row_force,
             row_cross: &mut self.pairs.row_cross,
@@ -449,8 +450,7 @@ fn gather_rows(ctx: &GatherCtx, rows: Range<usize>, mut slots: GatherSlots) -> f
         let (r, m) = (ctx.radius[i], ctx.mass[i]);
         let mut f = ctx.gravity * m;
         let mut cross = Vec3::ZERO;
-        for q in pairs.rev_offsets[i]..pairs.rev_offsets[i + 1] {
-            let o = &pairs.out[pairs.rev_pair[q as usize] as usize];
+        for o in &pairs.out[pairs.rev_offsets[i] as usize..pairs.rev_offsets[i + 1] as usize] {
             f -= o.force;
             cross += o.cross;
         }
@@ -493,6 +493,7 @@ fn gather_rows(ctx: &GatherCtx, rows: Range<usize>, mut slots: GatherSlots) -> f
 struct PairCtx<'a> {
     offsets: &'a [u32],
     partner: &'a [u32],
+    rev_slot: &'a [u32],
     pos: &'a [Vec3],
     vel: &'a [Vec3],
     omega: &'a [Vec3],
@@ -506,7 +507,7 @@ struct PairCtx<'a> {
 /// sums (the force and n × F_t of the row's contacts on its grain, partners ascending).
 struct PairSlots<'a> {
     history: &'a mut [Vec3],
-    out: &'a mut [PairOut],
+    out: PairOutSlots<'a>,
     touched: &'a mut [bool],
     row_force: &'a mut [Vec3],
     row_cross: &'a mut [Vec3],
@@ -516,26 +517,59 @@ impl PairSlots<'_> {
     /// Splits at row `rows_at` and listed pair `pairs_at` (both relative to the start).
     fn split_at(&mut self, rows_at: usize, pairs_at: usize) -> (PairSlots<'_>, PairSlots<'_>) {
         let (h1, h2) = self.history.split_at_mut(pairs_at);
-        let (o1, o2) = self.out.split_at_mut(pairs_at);
         let (t1, t2) = self.touched.split_at_mut(pairs_at);
         let (f1, f2) = self.row_force.split_at_mut(rows_at);
         let (c1, c2) = self.row_cross.split_at_mut(rows_at);
         (
             PairSlots {
                 history: h1,
-                out: o1,
+                out: self.out,
                 touched: t1,
                 row_force: f1,
                 row_cross: c1,
             },
             PairSlots {
                 history: h2,
-                out: o2,
+                out: self.out,
                 touched: t2,
                 row_force: f2,
                 row_cross: c2,
             },
         )
+    }
+}
+
+/// The pair results in reverse order, shared by the tasks of the pair pass. Every listed
+/// pair owns exactly one slot (`rev_slot` is a permutation, see
+/// [`reverse_index`]), and only that pair's task writes it; nothing reads the slots until
+/// the pass has joined.
+#[derive(Clone, Copy)]
+struct PairOutSlots<'a> {
+    ptr: *mut PairOut,
+    len: usize,
+    _slots: std::marker::PhantomData<&'a mut [PairOut]>,
+}
+
+// SAFETY: tasks write disjoint slots (one per pair, a permutation) and none reads them during
+// the pass, so sharing the pointer between threads is race-free.
+unsafe impl Send for PairOutSlots<'_> {}
+unsafe impl Sync for PairOutSlots<'_> {}
+
+impl<'a> PairOutSlots<'a> {
+    fn new(out: &'a mut [PairOut]) -> Self {
+        PairOutSlots {
+            ptr: out.as_mut_ptr(),
+            len: out.len(),
+            _slots: std::marker::PhantomData,
+        }
+    }
+
+    /// Writes slot `k`, which belongs to the calling task's pair.
+    #[inline(always)]
+    fn write(self, k: usize, value: PairOut) {
+        assert!(k < self.len, "pair slot {k} out of {}", self.len);
+        // SAFETY: in bounds (checked), and slot k is this pair's alone (see the type).
+        unsafe { self.ptr.add(k).write(value) }
     }
 }
 
@@ -593,7 +627,9 @@ fn pair_rows(ctx: &PairCtx, rows: Range<usize>, mut slots: PairSlots) {
             let just_opened = slots.touched[slot] as u8 > touching as u8;
             if just_opened {
                 slots.history[slot] = Vec3::ZERO;
-                slots.out[slot] = PairOut::default();
+                slots
+                    .out
+                    .write(ctx.rev_slot[p] as usize, PairOut::default());
             }
             slots.touched[slot] = touching;
             closed.slot[n_closed] = slot as u32;
@@ -642,7 +678,9 @@ fn pair_batch(
         let force = Vec3::new(b.fx[k], b.fy[k], b.fz[k]);
         let cross = Vec3::new(b.cx[k], b.cy[k], b.cz[k]);
         slots.history[slot] = Vec3::new(b.hx[k], b.hy[k], b.hz[k]);
-        slots.out[slot] = PairOut { force, cross };
+        slots
+            .out
+            .write(ctx.rev_slot[base + slot] as usize, PairOut { force, cross });
         slots.row_force[row] += force;
         slots.row_cross[row] += cross;
     }
