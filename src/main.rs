@@ -663,9 +663,7 @@ fn cmd_run(
 /// The standard bench bed (the bed of `shared/peers/liggghts`): 80 × 80 mm box, fill 53.5 mm,
 /// Table 1 material; a wider box of the same kind for `grains`.
 fn bench_spec(grains: Option<usize>) -> Result<RunSpec> {
-    let base = RunSpec::from_toml(
-        "[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.0535\n[intruder]\nradius = 0.01\nheight = 0.025\nvelocity = 0.02\n",
-    )?;
+    let base = RunSpec::from_toml(include_str!("../jobs/bench.toml"))?;
     let Some(target) = grains else {
         return Ok(base);
     };

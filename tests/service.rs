@@ -367,9 +367,21 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
     let rows = table["series"][0]["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 4, "{table}");
     for r in rows {
-        let k = r["k_lg"]["mean"].as_f64();
-        assert!(k.is_some_and(f64::is_finite), "no finite K: {r}");
+        // Every run is fitted; on a 470-grain bed the second slope k can come out negative
+        // (then K = lg k is undefined and reported as null), so K is checked where k > 0.
+        let k = r["k"]["mean"].as_f64();
+        assert!(k.is_some_and(f64::is_finite), "no finite k: {r}");
+        let k_lg = r["k_lg"]["mean"].as_f64();
+        if k.is_some_and(|k| k > 0.0) {
+            assert!(k_lg.is_some_and(f64::is_finite), "k > 0 without a finite K: {r}");
+        } else {
+            assert!(k_lg.is_none(), "K of a k <= 0: {r}");
+        }
     }
+    assert!(
+        rows.iter().any(|r| r["k_lg"]["mean"].as_f64().is_some()),
+        "no row has a K: {table}"
+    );
     let md = cli(&[
         "table",
         "k-mu",

@@ -473,8 +473,12 @@ fn gather_rows(ctx: &GatherCtx, rows: Range<usize>, mut slots: GatherSlots) -> f
             cross += o.cross;
         }
         let t = cross * (-r);
-        slots.force[k] = f;
-        slots.torque[k] = t;
+        if ctx.next.is_none() {
+            // Within a run the next drift uses f and t directly; the arrays are only read
+            // between runs (the first kick of the next run, output).
+            slots.force[k] = f;
+            slots.torque[k] = t;
+        }
         if let Some(h) = ctx.kick {
             slots.vel[k] += f * (h * ctx.inv_mass[i]);
             slots.omega[k] += t * (h * ctx.inv_inertia[i]);
@@ -605,8 +609,6 @@ fn pair_rows(ctx: &PairCtx, rows: Range<usize>, mut slots: PairSlots) {
     }
     let row_base = rows.start;
     let base = ctx.offsets[rows.start] as usize;
-    slots.row_force.fill(Vec3::ZERO);
-    slots.row_cross.fill(Vec3::ZERO);
     let mut closed = Closed {
         slot: [0; LANES],
         row: [0; LANES],
@@ -616,6 +618,9 @@ fn pair_rows(ctx: &PairCtx, rows: Range<usize>, mut slots: PairSlots) {
     let mut n_closed = 0;
     for i in rows {
         let (xi, ri) = (ctx.pos[i], ctx.radius[i]);
+        // the row's sums start here, before any batch holding its contacts is flushed
+        slots.row_force[i - row_base] = Vec3::ZERO;
+        slots.row_cross[i - row_base] = Vec3::ZERO;
         for p in ctx.offsets[i] as usize..ctx.offsets[i + 1] as usize {
             let j = ctx.partner[p] as usize;
             let slot = p - base;
