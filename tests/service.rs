@@ -373,7 +373,10 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
         assert!(k.is_some_and(f64::is_finite), "no finite k: {r}");
         let k_lg = r["k_lg"]["mean"].as_f64();
         if k.is_some_and(|k| k > 0.0) {
-            assert!(k_lg.is_some_and(f64::is_finite), "k > 0 without a finite K: {r}");
+            assert!(
+                k_lg.is_some_and(f64::is_finite),
+                "k > 0 without a finite K: {r}"
+            );
         } else {
             assert!(k_lg.is_none(), "K of a k <= 0: {r}");
         }

@@ -442,6 +442,22 @@ mod tests {
         );
     }
 
+    /// A settled bed stays settled: left alone for 20,000 more steps, also after a trip
+    /// through bytes (the bed cache), it neither gains energy nor moves enough to rebuild.
+    #[test]
+    fn a_settled_bed_stays_at_rest() {
+        let bed = crate::dem::testbed::small_bed();
+        let mut bytes = Vec::new();
+        bed.write_to(&mut bytes).unwrap();
+        let mut w = Bed::read_from(&mut bytes.as_slice()).unwrap().world;
+        let pe = w.grains.potential_energy(GRAVITY);
+        let rebuilds = w.rebuilds;
+        w.run(20_000);
+        let ke = w.grains.kinetic_energy();
+        assert!(ke < REST * pe, "KE/PE = {} after 20,000 steps", ke / pe);
+        assert_eq!(w.rebuilds, rebuilds, "grains moved half a skin");
+    }
+
     /// The floor carries the weight of a shallow bed within 1%. Side walls with friction take
     /// a share that grows with height over width (Janssen): 1.3% in the 30 × 30 × 20 mm test
     /// bed, so this check uses a bed 3.5 times wider than deep.

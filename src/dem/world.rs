@@ -172,8 +172,11 @@ impl World {
     /// Approximate bytes held by the state and lists (for memory reports).
     pub fn heap_bytes(&self) -> usize {
         let n = self.grains.len();
-        let grain = n * (5 * 24 + 4 * 8 + 4 + 24);
-        let pair = self.pairs.len() * (4 + 24 + 48 + 4) + 2 * 4 * (n + 1);
+        // pos, vel, omega, force, torque, ref_pos, row sums (8 × 24); radius, masses,
+        // inverses (4 × 8); id (4)
+        let grain = n * (8 * 24 + 4 * 8 + 4);
+        // partner, history, out, touched, reverse slot; both row offsets
+        let pair = self.pairs.len() * (4 + 24 + 48 + 1 + 4) + 2 * 4 * (n + 1);
         let body =
             self.bodies.body.len() * (1 + 4 + 24 + std::mem::size_of::<BodyOut>()) + 4 * (n + 1);
         grain + pair + body

@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# demsweep bench against LIGGGHTS 3.8 on the same bed, alternating the two (A B A B …) and
+# quoting medians, as issue 6 asks.
+# usage: benches/vs_liggghts.sh [threads=1] [rounds=3] [steps=20000]
+# Needs the release binary (cargo build --release) and the peer script next to the project
+# (../shared/peers/liggghts/run_bench.sh, or set LIGGGHTS_BENCH).
+set -euo pipefail
+threads=${1:-1}; rounds=${2:-3}; steps=${3:-20000}
+root=$(cd "$(dirname "$0")/.." && pwd)
+demsweep=${DEMSWEEP:-$root/target/release/demsweep}
+peer=${LIGGGHTS_BENCH:-$root/../shared/peers/liggghts/run_bench.sh}
+median() { sort -n | awk '{a[NR]=$1} END {print (NR % 2) ? a[(NR+1)/2] : (a[NR/2] + a[NR/2+1]) / 2}'; }
+ours=(); theirs=()
+for r in $(seq "$rounds"); do
+  a=$("$demsweep" bench --threads "$threads" --steps "$steps" | sed -n 's/^particle_steps_per_s=//p')
+  b=$(bash "$peer" "$steps" "$threads" | sed -n 's/^liggghts_particle_steps_per_s=//p')
+  echo "round $r: demsweep $a  liggghts $b  (load $(cut -d' ' -f1 /proc/loadavg))"
+  ours+=("$a"); theirs+=("$b")
+done
+ma=$(printf '%s\n' "${ours[@]}" | median); mb=$(printf '%s\n' "${theirs[@]}" | median)
+awk -v a="$ma" -v b="$mb" -v t="$threads" 'BEGIN {
+  printf "threads=%s demsweep_median=%.0f liggghts_median=%.0f ratio=%.2f\n", t, a, b, a / b }'
