@@ -91,6 +91,19 @@ pub struct PairList {
 }
 
 impl PairList {
+    /// Derives everything not stored with the state (the reverse index and the force-pass
+    /// scratch) from the list and its springs, for `n` grains: after a rebuild and after a
+    /// load.
+    pub fn derive_scratch(&mut self, n: usize) {
+        let (rev_offsets, rev_slot) = reverse_index(&self.partner, n);
+        self.rev_offsets = rev_offsets;
+        self.rev_slot = rev_slot;
+        self.out = vec![PairOut::default(); self.partner.len()];
+        self.touched = self.history.iter().map(|h| *h != Vec3::ZERO).collect();
+        self.row_force = vec![Vec3::ZERO; n];
+        self.row_cross = vec![Vec3::ZERO; n];
+    }
+
     /// History of pair (a, b), a < b, if listed.
     fn find(&self, a: u32, b: u32) -> Option<Vec3> {
         let (s, e) = (
@@ -415,18 +428,13 @@ pub fn rebuild(
         body_history.extend_from_slice(&c.body_history);
     }
 
-    let (rev_offsets, rev_slot) = reverse_index(&partner, n);
     *pairs = PairList {
-        out: vec![PairOut::default(); partner.len()],
-        touched: history.iter().map(|h| *h != Vec3::ZERO).collect(),
-        row_force: vec![Vec3::ZERO; n],
-        row_cross: vec![Vec3::ZERO; n],
         offsets,
         partner,
         history,
-        rev_offsets,
-        rev_slot,
+        ..Default::default()
     };
+    pairs.derive_scratch(n);
     *bodies = BodyList {
         out: vec![BodyOut::default(); body.len()],
         offsets: body_offsets,

@@ -20,9 +20,7 @@ use super::contact::{
 use super::grains::Grains;
 use super::intruder::{Face, Intruder};
 use super::lanes::{pair_law, Batch, LANES};
-use super::neighbors::{
-    rebuild, reverse_index, BodyList, BodyOut, PairList, PairOut, Wall, INTRUDER,
-};
+use super::neighbors::{rebuild, BodyList, BodyOut, PairList, PairOut, Wall, INTRUDER};
 use super::vec3::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -132,18 +130,7 @@ impl World {
 
     /// Re-creates the scratch buffers after deserialisation.
     pub fn restore_scratch(&mut self) {
-        let (rev_offsets, rev_slot) = reverse_index(&self.pairs.partner, self.grains.len());
-        self.pairs.rev_offsets = rev_offsets;
-        self.pairs.rev_slot = rev_slot;
-        self.pairs.out = vec![PairOut::default(); self.pairs.partner.len()];
-        self.pairs.touched = self
-            .pairs
-            .history
-            .iter()
-            .map(|h| *h != Vec3::ZERO)
-            .collect();
-        self.pairs.row_force = vec![Vec3::ZERO; self.grains.len()];
-        self.pairs.row_cross = vec![Vec3::ZERO; self.grains.len()];
+        self.pairs.derive_scratch(self.grains.len());
         self.bodies.out = vec![BodyOut::default(); self.bodies.body.len()];
     }
 
@@ -292,8 +279,16 @@ impl World {
                 let mut m = 0.0f64;
                 for k in 0..pos.len() {
                     let i = base + k;
-                    vel[k] += force[i] * (half * inv_mass[i]);
-                    omega[k] += torque[i] * (half * inv_inertia[i]);
+                    let (inv_m, inv_i) = (inv_mass[i], inv_inertia[i]);
+                    half_kick(
+                        &mut vel[k],
+                        &mut omega[k],
+                        force[i],
+                        torque[i],
+                        half,
+                        inv_m,
+                        inv_i,
+                    );
                     pos[k] += vel[k] * dt;
                     m = m.max((pos[k] - ref_pos[i]).norm2());
                 }
@@ -361,6 +356,14 @@ impl World {
         self.load = intruder_load(&self.bodies);
         max_disp2
     }
+}
+
+/// A half kick over `h` (s) of a grain's velocity (m/s) and spin (rad/s) by its force `f`
+/// (N) and torque `t` (N·m), with 1/m (1/kg) and 1/I (1/(kg·m²)).
+#[inline(always)]
+fn half_kick(vel: &mut Vec3, omega: &mut Vec3, f: Vec3, t: Vec3, h: f64, inv_m: f64, inv_i: f64) {
+    *vel += f * (h * inv_m);
+    *omega += t * (h * inv_i);
 }
 
 /// Grains per task in the gather pass.
@@ -482,13 +485,28 @@ fn gather_rows(ctx: &GatherCtx, rows: Range<usize>, mut slots: GatherSlots) -> f
             slots.force[k] = f;
             slots.torque[k] = t;
         }
+        let (inv_m, inv_i) = (ctx.inv_mass[i], ctx.inv_inertia[i]);
         if let Some(h) = ctx.kick {
-            slots.vel[k] += f * (h * ctx.inv_mass[i]);
-            slots.omega[k] += t * (h * ctx.inv_inertia[i]);
+            half_kick(
+                &mut slots.vel[k],
+                &mut slots.omega[k],
+                f,
+                t,
+                h,
+                inv_m,
+                inv_i,
+            );
         }
         if let Some(h) = ctx.next {
-            slots.vel[k] += f * (h * ctx.inv_mass[i]);
-            slots.omega[k] += t * (h * ctx.inv_inertia[i]);
+            half_kick(
+                &mut slots.vel[k],
+                &mut slots.omega[k],
+                f,
+                t,
+                h,
+                inv_m,
+                inv_i,
+            );
             slots.pos[k] += slots.vel[k] * ctx.dt;
             max_disp2 = max_disp2.max((slots.pos[k] - ctx.ref_pos[i]).norm2());
         }
