@@ -18,6 +18,7 @@ pub mod intruder;
 pub mod lanes;
 pub mod neighbors;
 pub mod penetration;
+pub mod sweep;
 #[cfg(test)]
 pub mod testbed;
 pub mod vec3;
@@ -29,7 +30,7 @@ use world::Laws;
 
 /// Version of the solver's physics and protocol. Results and cached beds carry it; bump it
 /// whenever a change can alter a curve.
-pub const SOLVER_VERSION: &str = "demsweep-dem-3";
+pub const SOLVER_VERSION: &str = "demsweep-dem-5";
 
 /// Gravitational acceleration magnitude, m/s² (acting in −z).
 pub const GRAVITY: f64 = 9.81;

@@ -6,8 +6,10 @@
 //! valid while no grain has moved more than skin/2 since the rebuild (and the intruder not
 //! more than skin/2), so rebuilds are rare in a quasistatic bed.
 //!
-//! At every rebuild grains are sorted by cell (row-major z, y, x), which keeps neighbours
-//! close in memory. The half list is stored in CSR form by the lower index, partners in
+//! At every rebuild grains are sorted by cell, row-major with the axis of most cells
+//! slowest (x or y in a wide bed, z fastest), which keeps neighbours close in memory: a
+//! grain's upper partners lie within the next slab of cells across the bed's shortest
+//! extents (the solver's sweep keeps that slab in cache, see `sweep.rs`). The half list is stored in CSR form by the lower index, partners in
 //! ascending order; a reverse index lists, for each grain, the pairs where it is the upper
 //! partner, so forces can be gathered per grain in a fixed order without atomics.
 //!
@@ -39,6 +41,20 @@ pub struct PairOut {
     pub force: Vec3,
     /// n × F_t, N: the torque on each partner is −R n × F_t.
     pub cross: Vec3,
+}
+
+impl PairOut {
+    /// The slot of an open pair: adding it to a sum changes no bit (x − (+0) = x and
+    /// x + (−0) = x for every x, signed zeros included), so a gather over slots equals a sum
+    /// over the closed contacts alone.
+    pub const OPEN: PairOut = PairOut {
+        force: Vec3::ZERO,
+        cross: Vec3 {
+            x: -0.0,
+            y: -0.0,
+            z: -0.0,
+        },
+    };
 }
 
 /// What one grain–body contact gave in the last force pass.
@@ -88,6 +104,16 @@ pub struct PairList {
     /// Scratch of the force pass: per grain, the summed n × F_t of its own row, N.
     #[serde(skip)]
     pub row_cross: Vec<Vec3>,
+    /// Scratch of the force pass: per grain, gravity minus the forces of the pairs where it
+    /// is the upper partner, summed as the rows go, N.
+    #[serde(skip)]
+    pub run_force: Vec<Vec3>,
+    /// Scratch of the force pass: per grain, the running sum of those pairs' n × F_t, N.
+    #[serde(skip)]
+    pub run_cross: Vec<Vec3>,
+    /// The largest j − i of a listed pair (i, j) (derived).
+    #[serde(skip)]
+    pub reach: usize,
 }
 
 impl PairList {
@@ -98,10 +124,19 @@ impl PairList {
         let (rev_offsets, rev_slot) = reverse_index(&self.partner, n);
         self.rev_offsets = rev_offsets;
         self.rev_slot = rev_slot;
-        self.out = vec![PairOut::default(); self.partner.len()];
+        self.out = vec![PairOut::OPEN; self.partner.len()];
         self.touched = self.history.iter().map(|h| *h != Vec3::ZERO).collect();
         self.row_force = vec![Vec3::ZERO; n];
         self.row_cross = vec![Vec3::ZERO; n];
+        self.run_force = vec![Vec3::ZERO; n];
+        self.run_cross = vec![Vec3::ZERO; n];
+        self.reach = (0..n.min(self.offsets.len().saturating_sub(1)))
+            .filter_map(|i| {
+                let end = self.offsets[i + 1] as usize;
+                (end > self.offsets[i] as usize).then(|| self.partner[end - 1] as usize - i)
+            })
+            .max()
+            .unwrap_or(0);
     }
 
     /// History of pair (a, b), a < b, if listed.
@@ -160,9 +195,25 @@ struct Grid {
     origin: Vec3,
     inv_cell: f64,
     dims: [usize; 3],
+    /// The axes from the slowest-varying cell index to the fastest: the axis with the most
+    /// cells first, so that a grain's upper partners (the next cells along the fastest axes)
+    /// lie within the smallest slab of cells.
+    axes: [usize; 3],
 }
 
 impl Grid {
+    fn new(origin: Vec3, cell: f64, dims: [usize; 3]) -> Self {
+        let mut axes = [0, 1, 2];
+        // most cells first; ties keep x, y, z order (a stable sort)
+        axes.sort_by_key(|&a| std::cmp::Reverse(dims[a]));
+        Grid {
+            origin,
+            inv_cell: 1.0 / cell,
+            dims,
+            axes,
+        }
+    }
+
     fn coords(&self, p: Vec3) -> [usize; 3] {
         let c = |v: f64, o: f64, n: usize| (((v - o) * self.inv_cell) as usize).min(n - 1);
         [
@@ -171,8 +222,29 @@ impl Grid {
             c(p.z, self.origin.z, self.dims[2]),
         ]
     }
+
     fn index(&self, c: [usize; 3]) -> usize {
-        (c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]
+        let [a0, a1, a2] = self.axes;
+        (c[a0] * self.dims[a1] + c[a1]) * self.dims[a2] + c[a2]
+    }
+
+    /// The cells of the 3 × 3 × 3 block around cell `c` inside the grid, in ascending index.
+    fn neighbourhood(&self, c: [usize; 3]) -> impl Iterator<Item = usize> + '_ {
+        let [a0, a1, a2] = self.axes;
+        let span = move |axis: usize| {
+            let lo = c[axis].saturating_sub(1);
+            let hi = (c[axis] + 1).min(self.dims[axis] - 1);
+            lo..=hi
+        };
+        span(a0).flat_map(move |u| {
+            span(a1).flat_map(move |v| {
+                span(a2).map(move |w| {
+                    let mut k = [0; 3];
+                    (k[a0], k[a1], k[a2]) = (u, v, w);
+                    self.index(k)
+                })
+            })
+        })
     }
 }
 
@@ -265,11 +337,7 @@ pub fn rebuild(
         cell *= 1.5;
         dims = dims_for(cell);
     }
-    let grid = Grid {
-        origin: lo,
-        inv_cell: 1.0 / cell,
-        dims,
-    };
+    let grid = Grid::new(lo, cell, dims);
     let n_cells = dims[0] * dims[1] * dims[2];
 
     // Counting sort by cell: order[new] = old.
@@ -304,6 +372,8 @@ pub fn rebuild(
     old_pairs.row_force = Vec::new();
     old_pairs.touched = Vec::new();
     old_pairs.row_cross = Vec::new();
+    old_pairs.run_force = Vec::new();
+    old_pairs.run_cross = Vec::new();
     old_bodies.out = Vec::new();
     let grains_ref = &*grains;
 
@@ -334,41 +404,24 @@ pub fn rebuild(
                 let own_cell = cell_of[i] as usize;
                 let c = grid.coords(pi);
                 let before = out.partner.len();
-                for dz in -1i64..=1 {
-                    let z = c[2] as i64 + dz;
-                    if z < 0 || z >= grid.dims[2] as i64 {
+                for nc in grid.neighbourhood(c) {
+                    if nc < own_cell {
                         continue;
                     }
-                    for dy in -1i64..=1 {
-                        let y = c[1] as i64 + dy;
-                        if y < 0 || y >= grid.dims[1] as i64 {
-                            continue;
-                        }
-                        for dx in -1i64..=1 {
-                            let x = c[0] as i64 + dx;
-                            if x < 0 || x >= grid.dims[0] as i64 {
-                                continue;
-                            }
-                            let nc = grid.index([x as usize, y as usize, z as usize]);
-                            if nc < own_cell {
-                                continue;
-                            }
-                            let (s, e) = (cell_start[nc] as usize, cell_start[nc + 1] as usize);
-                            for j in s.max(i + 1)..e {
-                                let reach = ri + grains_ref.radius[j] + skin;
-                                if (pi - grains_ref.pos[j]).norm2() < reach * reach {
-                                    let (a, b) = (order[i], order[j]);
-                                    let h = if old_pairs.offsets.is_empty() {
-                                        None
-                                    } else if a < b {
-                                        old_pairs.find(a, b)
-                                    } else {
-                                        old_pairs.find(b, a).map(|h| -h)
-                                    };
-                                    out.partner.push(j as u32);
-                                    out.history.push(h.unwrap_or(Vec3::ZERO));
-                                }
-                            }
+                    let (s, e) = (cell_start[nc] as usize, cell_start[nc + 1] as usize);
+                    for j in s.max(i + 1)..e {
+                        let reach = ri + grains_ref.radius[j] + skin;
+                        if (pi - grains_ref.pos[j]).norm2() < reach * reach {
+                            let (a, b) = (order[i], order[j]);
+                            let h = if old_pairs.offsets.is_empty() {
+                                None
+                            } else if a < b {
+                                old_pairs.find(a, b)
+                            } else {
+                                old_pairs.find(b, a).map(|h| -h)
+                            };
+                            out.partner.push(j as u32);
+                            out.history.push(h.unwrap_or(Vec3::ZERO));
                         }
                     }
                 }

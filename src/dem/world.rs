@@ -8,28 +8,23 @@
 //!   v ← v + (Δt/2) F/m,   ω ← ω + (Δt/2) T/I                         (kick)
 //! ```
 //!
-//! Determinism: each contact's force is computed once into its own slot (a pair pass over
-//! the half list, a body pass over grain–wall and grain–intruder contacts); each grain then
-//! gathers its slots in a fixed order (partners ascending, then bodies). No sum depends on
+//! The force pass, its gathers and the kicks run as one sweep over the grains
+//! ([`super::sweep`]). Determinism: each contact's force is computed once; each grain sums
+//! its contacts in a fixed order (gravity, partners ascending, bodies). No sum depends on
 //! the thread count or on scheduling, so the trajectory is the same to the bit on 1 or 16
 //! threads.
 
-use super::contact::{
-    contact_physics, hertz_mindlin, relative_velocity_body, sphere_plane, ContactLaw,
-};
+use super::contact::ContactLaw;
 use super::grains::Grains;
 use super::intruder::{Face, Intruder};
-use super::lanes::{pair_law, Batch, LANES};
-use super::neighbors::{rebuild, BodyList, BodyOut, PairList, PairOut, Wall, INTRUDER};
+use super::neighbors::{rebuild, BodyList, BodyOut, PairList, Wall, INTRUDER};
+use super::sweep::{force_sweep, half_kick, PairOutSlots, SharedState, SweepCtx, SweepSlots};
 use super::vec3::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::ops::Range;
 
 /// Grains per parallel task in the per-grain passes.
 const GRAIN_CHUNK: usize = 1024;
-/// Rows of the half list per parallel task in the pair pass.
-const PAIR_ROWS: usize = 512;
 
 /// The three kinds of contact and their laws.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -162,8 +157,8 @@ impl World {
         // pos, vel, omega, force, torque, ref_pos, row sums (8 × 24); radius, masses,
         // inverses (4 × 8); id (4)
         let grain = n * (8 * 24 + 4 * 8 + 4);
-        // partner, history, out, touched, reverse slot; both row offsets
-        let pair = self.pairs.len() * (4 + 24 + 48 + 1 + 4) + 2 * 4 * (n + 1);
+        // partner, history, out, touched, reverse slot; both row offsets; running sums
+        let pair = self.pairs.len() * (4 + 24 + 48 + 1 + 4) + 2 * 4 * (n + 1) + 2 * 24 * n;
         let body =
             self.bodies.body.len() * (1 + 4 + 24 + std::mem::size_of::<BodyOut>()) + 4 * (n + 1);
         grain + pair + body
@@ -302,32 +297,22 @@ impl World {
     /// next step's opening half kick and drift. Returns the largest squared displacement
     /// since the last rebuild after that drift (0 without it), m².
     fn force_pass(&mut self, kick: Option<f64>, next: Option<f64>) -> f64 {
-        let g = &self.grains;
-        let ctx = PairCtx {
-            offsets: &self.pairs.offsets,
-            partner: &self.pairs.partner,
-            rev_slot: &self.pairs.rev_slot,
-            pos: &g.pos,
-            vel: &g.vel,
-            omega: &g.omega,
+        let g = &mut self.grains;
+        let n = g.len();
+        let pairs = &mut self.pairs;
+        let ctx = SweepCtx {
+            offsets: &pairs.offsets,
+            partner: &pairs.partner,
+            rev_offsets: &pairs.rev_offsets,
+            rev_slot: &pairs.rev_slot,
+            reach: pairs.reach,
+            out: PairOutSlots::new(&mut pairs.out),
+            state: SharedState::new(&mut g.pos, &mut g.vel, &mut g.omega),
             radius: &g.radius,
             mass: &g.mass,
-            law: &self.laws.grain,
-            dt: self.dt,
-        };
-        let n = g.len();
-        let slots = PairSlots {
-            history: &mut self.pairs.history,
-            out: PairOutSlots::new(&mut self.pairs.out),
-            touched: &mut self.pairs.touched,
-            row_force: &mut self.pairs.row_force,
-            row_cross: &mut self.pairs.row_cross,
-        };
-        pair_rows(&ctx, 0..n, slots);
-
-        let g = &mut self.grains;
-        let ctx = GatherCtx {
-            pairs: &self.pairs,
+            inv_mass: &g.inv_mass,
+            inv_inertia: &g.inv_inertia,
+            ref_pos: &self.ref_pos,
             body_offsets: &self.bodies.offsets,
             body: &self.bodies.body,
             walls: &self.walls,
@@ -337,434 +322,22 @@ impl World {
             dt: self.dt,
             kick,
             next,
-            radius: &g.radius,
-            mass: &g.mass,
-            inv_mass: &g.inv_mass,
-            inv_inertia: &g.inv_inertia,
-            ref_pos: &self.ref_pos,
         };
-        let slots = GatherSlots {
-            pos: &mut g.pos,
-            vel: &mut g.vel,
-            omega: &mut g.omega,
+        let slots = SweepSlots {
+            history: &mut pairs.history,
+            touched: &mut pairs.touched,
+            row_force: &mut pairs.row_force,
+            row_cross: &mut pairs.row_cross,
+            run_force: &mut pairs.run_force,
+            run_cross: &mut pairs.run_cross,
             force: &mut g.force,
             torque: &mut g.torque,
             body_out: &mut self.bodies.out,
             body_history: &mut self.bodies.history,
         };
-        let max_disp2 = gather_rows(&ctx, 0..n, slots);
+        let max_disp2 = force_sweep(&ctx, n, slots);
         self.load = intruder_load(&self.bodies);
         max_disp2
-    }
-}
-
-/// A half kick over `h` (s) of a grain's velocity (m/s) and spin (rad/s) by its force `f`
-/// (N) and torque `t` (N·m), with 1/m (1/kg) and 1/I (1/(kg·m²)).
-#[inline(always)]
-fn half_kick(vel: &mut Vec3, omega: &mut Vec3, f: Vec3, t: Vec3, h: f64, inv_m: f64, inv_i: f64) {
-    *vel += f * (h * inv_m);
-    *omega += t * (h * inv_i);
-}
-
-/// Grains per task in the gather pass.
-const GATHER_ROWS: usize = 256;
-
-/// Everything the gather pass reads.
-struct GatherCtx<'a> {
-    pairs: &'a PairList,
-    body_offsets: &'a [u32],
-    body: &'a [u8],
-    walls: &'a [Wall],
-    intruder: Option<&'a Intruder>,
-    laws: &'a Laws,
-    gravity: Vec3,
-    dt: f64,
-    kick: Option<f64>,
-    next: Option<f64>,
-    radius: &'a [f64],
-    mass: &'a [f64],
-    inv_mass: &'a [f64],
-    inv_inertia: &'a [f64],
-    ref_pos: &'a [Vec3],
-}
-
-/// What the gather pass writes for a range of grains (and their body contacts).
-struct GatherSlots<'a> {
-    pos: &'a mut [Vec3],
-    vel: &'a mut [Vec3],
-    omega: &'a mut [Vec3],
-    force: &'a mut [Vec3],
-    torque: &'a mut [Vec3],
-    body_out: &'a mut [BodyOut],
-    body_history: &'a mut [Vec3],
-}
-
-impl GatherSlots<'_> {
-    /// Splits at grain `rows_at` and body contact `bodies_at` (both relative).
-    fn split_at(&mut self, rows_at: usize, bodies_at: usize) -> (GatherSlots<'_>, GatherSlots<'_>) {
-        let (p1, p2) = self.pos.split_at_mut(rows_at);
-        let (v1, v2) = self.vel.split_at_mut(rows_at);
-        let (w1, w2) = self.omega.split_at_mut(rows_at);
-        let (f1, f2) = self.force.split_at_mut(rows_at);
-        let (t1, t2) = self.torque.split_at_mut(rows_at);
-        let (o1, o2) = self.body_out.split_at_mut(bodies_at);
-        let (h1, h2) = self.body_history.split_at_mut(bodies_at);
-        (
-            GatherSlots {
-                pos: p1,
-                vel: v1,
-                omega: w1,
-                force: f1,
-                torque: t1,
-                body_out: o1,
-                body_history: h1,
-            },
-            GatherSlots {
-                pos: p2,
-                vel: v2,
-                omega: w2,
-                force: f2,
-                torque: t2,
-                body_out: o2,
-                body_history: h2,
-            },
-        )
-    }
-}
-
-/// The gather pass over grains `rows`: each grain's body contacts (walls, intruder), then
-/// its force and torque summed in a fixed order (gravity, the pairs where it is the upper
-/// partner ascending, its own row, its bodies), the kicks and the drift. Returns the largest
-/// squared displacement since the last rebuild after the drift, m².
-fn gather_rows(ctx: &GatherCtx, rows: Range<usize>, mut slots: GatherSlots) -> f64 {
-    if rows.len() > GATHER_ROWS {
-        let mid = rows.start + rows.len() / 2;
-        let split = (ctx.body_offsets[mid] - ctx.body_offsets[rows.start]) as usize;
-        let (s1, s2) = slots.split_at(mid - rows.start, split);
-        let (a, b) = rayon::join(
-            || gather_rows(ctx, rows.start..mid, s1),
-            || gather_rows(ctx, mid..rows.end, s2),
-        );
-        return a.max(b);
-    }
-    let row_base = rows.start;
-    let body_base = ctx.body_offsets.get(rows.start).map_or(0, |&o| o as usize);
-    let pairs = ctx.pairs;
-    let mut max_disp2 = 0.0f64;
-    for i in rows {
-        let k = i - row_base;
-        let (r, m) = (ctx.radius[i], ctx.mass[i]);
-        let mut f = ctx.gravity * m;
-        let mut cross = Vec3::ZERO;
-        for o in &pairs.out[pairs.rev_offsets[i] as usize..pairs.rev_offsets[i + 1] as usize] {
-            f -= o.force;
-            cross += o.cross;
-        }
-        f += pairs.row_force[i];
-        cross += pairs.row_cross[i];
-        for q in ctx.body_offsets[i] as usize..ctx.body_offsets[i + 1] as usize {
-            let slot = q - body_base;
-            let o = body_contact(
-                ctx,
-                slots.pos[k],
-                r,
-                m,
-                slots.vel[k],
-                slots.omega[k],
-                ctx.body[q],
-                &mut slots.body_history[slot],
-            );
-            slots.body_out[slot] = o;
-            f += o.force;
-            cross += o.cross;
-        }
-        let t = cross * (-r);
-        if ctx.next.is_none() {
-            // Within a run the next drift uses f and t directly; the arrays are only read
-            // between runs (the first kick of the next run, output).
-            slots.force[k] = f;
-            slots.torque[k] = t;
-        }
-        let (inv_m, inv_i) = (ctx.inv_mass[i], ctx.inv_inertia[i]);
-        if let Some(h) = ctx.kick {
-            half_kick(
-                &mut slots.vel[k],
-                &mut slots.omega[k],
-                f,
-                t,
-                h,
-                inv_m,
-                inv_i,
-            );
-        }
-        if let Some(h) = ctx.next {
-            half_kick(
-                &mut slots.vel[k],
-                &mut slots.omega[k],
-                f,
-                t,
-                h,
-                inv_m,
-                inv_i,
-            );
-            slots.pos[k] += slots.vel[k] * ctx.dt;
-            max_disp2 = max_disp2.max((slots.pos[k] - ctx.ref_pos[i]).norm2());
-        }
-    }
-    max_disp2
-}
-
-/// Everything the pair pass reads.
-struct PairCtx<'a> {
-    offsets: &'a [u32],
-    partner: &'a [u32],
-    rev_slot: &'a [u32],
-    pos: &'a [Vec3],
-    vel: &'a [Vec3],
-    omega: &'a [Vec3],
-    radius: &'a [f64],
-    mass: &'a [f64],
-    law: &'a ContactLaw,
-    dt: f64,
-}
-
-/// What the pair pass writes for a range of rows: each listed pair's slots and each row's
-/// sums (the force and n × F_t of the row's contacts on its grain, partners ascending).
-struct PairSlots<'a> {
-    history: &'a mut [Vec3],
-    out: PairOutSlots<'a>,
-    touched: &'a mut [bool],
-    row_force: &'a mut [Vec3],
-    row_cross: &'a mut [Vec3],
-}
-
-impl PairSlots<'_> {
-    /// Splits at row `rows_at` and listed pair `pairs_at` (both relative to the start).
-    fn split_at(&mut self, rows_at: usize, pairs_at: usize) -> (PairSlots<'_>, PairSlots<'_>) {
-        let (h1, h2) = self.history.split_at_mut(pairs_at);
-        let (t1, t2) = self.touched.split_at_mut(pairs_at);
-        let (f1, f2) = self.row_force.split_at_mut(rows_at);
-        let (c1, c2) = self.row_cross.split_at_mut(rows_at);
-        (
-            PairSlots {
-                history: h1,
-                out: self.out,
-                touched: t1,
-                row_force: f1,
-                row_cross: c1,
-            },
-            PairSlots {
-                history: h2,
-                out: self.out,
-                touched: t2,
-                row_force: f2,
-                row_cross: c2,
-            },
-        )
-    }
-}
-
-/// The pair results in reverse order, shared by the tasks of the pair pass. Every listed
-/// pair owns exactly one slot (`rev_slot` is a permutation, see
-/// [`reverse_index`]), and only that pair's task writes it; nothing reads the slots until
-/// the pass has joined.
-#[derive(Clone, Copy)]
-struct PairOutSlots<'a> {
-    ptr: *mut PairOut,
-    len: usize,
-    _slots: std::marker::PhantomData<&'a mut [PairOut]>,
-}
-
-// SAFETY: tasks write disjoint slots (one per pair, a permutation) and none reads them during
-// the pass, so sharing the pointer between threads is race-free.
-unsafe impl Send for PairOutSlots<'_> {}
-unsafe impl Sync for PairOutSlots<'_> {}
-
-impl<'a> PairOutSlots<'a> {
-    fn new(out: &'a mut [PairOut]) -> Self {
-        PairOutSlots {
-            ptr: out.as_mut_ptr(),
-            len: out.len(),
-            _slots: std::marker::PhantomData,
-        }
-    }
-
-    /// Writes slot `k`, which belongs to the calling task's pair.
-    #[inline(always)]
-    fn write(self, k: usize, value: PairOut) {
-        assert!(k < self.len, "pair slot {k} out of {}", self.len);
-        // SAFETY: in bounds (checked), and slot k is this pair's alone (see the type).
-        unsafe { self.ptr.add(k).write(value) }
-    }
-}
-
-/// The closed contacts of a leaf of the pair pass, waiting for the lane law: their slots
-/// (relative to the leaf's first pair), rows (relative to its first row), and the batch.
-struct Closed {
-    slot: [u32; LANES],
-    row: [u32; LANES],
-    batch: Batch,
-}
-
-/// The pair pass over `rows` of the half list. Splits the rows in halves on the rayon pool
-/// down to [`PAIR_ROWS`].
-///
-/// A leaf sweeps its pairs once to find the closed contacts (no branch per pair: which half
-/// of the listed pairs is open is unpredictable), clearing the springs of open pairs; closed
-/// contacts are gathered [`LANES`] at a time into a structure of arrays for the lane law
-/// ([`pair_law`]), and the results scattered back to the pair slots and the row sums in
-/// list order.
-fn pair_rows(ctx: &PairCtx, rows: Range<usize>, mut slots: PairSlots) {
-    if rows.len() > PAIR_ROWS {
-        let mid = rows.start + rows.len() / 2;
-        let split = (ctx.offsets[mid] - ctx.offsets[rows.start]) as usize;
-        let (s1, s2) = slots.split_at(mid - rows.start, split);
-        rayon::join(
-            || pair_rows(ctx, rows.start..mid, s1),
-            || pair_rows(ctx, mid..rows.end, s2),
-        );
-        return;
-    }
-    if rows.is_empty() {
-        return;
-    }
-    let row_base = rows.start;
-    let base = ctx.offsets[rows.start] as usize;
-    let mut closed = Closed {
-        slot: [0; LANES],
-        row: [0; LANES],
-        batch: Batch::default(),
-    };
-    // Kept out of `closed` so that it stays in a register.
-    let mut n_closed = 0;
-    for i in rows {
-        let (xi, ri) = (ctx.pos[i], ctx.radius[i]);
-        // the row's sums start here, before any batch holding its contacts is flushed
-        slots.row_force[i - row_base] = Vec3::ZERO;
-        slots.row_cross[i - row_base] = Vec3::ZERO;
-        for p in ctx.offsets[i] as usize..ctx.offsets[i + 1] as usize {
-            let j = ctx.partner[p] as usize;
-            let slot = p - base;
-            let rsum = ri + ctx.radius[j];
-            let r2 = (xi - ctx.pos[j]).norm2();
-            let touching = r2 < rsum * rsum && r2 != 0.0;
-            // A contact that has just opened: clear its slot and spring (rare, so the
-            // branch is predictable).
-            let just_opened = slots.touched[slot] as u8 > touching as u8;
-            if just_opened {
-                slots.history[slot] = Vec3::ZERO;
-                slots
-                    .out
-                    .write(ctx.rev_slot[p] as usize, PairOut::default());
-            }
-            slots.touched[slot] = touching;
-            closed.slot[n_closed] = slot as u32;
-            closed.row[n_closed] = (i - row_base) as u32;
-            n_closed += touching as usize;
-            if n_closed == LANES {
-                pair_batch(ctx, row_base, base, &mut closed, n_closed, &mut slots);
-                n_closed = 0;
-            }
-        }
-    }
-    pair_batch(ctx, row_base, base, &mut closed, n_closed, &mut slots);
-}
-
-/// Gathers the `n` buffered closed contacts into the batch, applies the lane law, scatters
-/// the forces back (pair slots, row sums in list order).
-fn pair_batch(
-    ctx: &PairCtx,
-    row_base: usize,
-    base: usize,
-    closed: &mut Closed,
-    n: usize,
-    slots: &mut PairSlots,
-) {
-    let b = &mut closed.batch;
-    for k in 0..n {
-        let slot = closed.slot[k] as usize;
-        let i = row_base + closed.row[k] as usize;
-        let j = ctx.partner[base + slot] as usize;
-        let (ri, rj) = (ctx.radius[i], ctx.radius[j]);
-        let d = ctx.pos[i] - ctx.pos[j];
-        let dv = ctx.vel[i] - ctx.vel[j];
-        let w = ctx.omega[i] * ri + ctx.omega[j] * rj;
-        let h = slots.history[slot];
-        (b.dx[k], b.dy[k], b.dz[k]) = (d.x, d.y, d.z);
-        (b.ri[k], b.rj[k]) = (ri, rj);
-        (b.mi[k], b.mj[k]) = (ctx.mass[i], ctx.mass[j]);
-        (b.vx[k], b.vy[k], b.vz[k]) = (dv.x, dv.y, dv.z);
-        (b.wx[k], b.wy[k], b.wz[k]) = (w.x, w.y, w.z);
-        (b.hx[k], b.hy[k], b.hz[k]) = (h.x, h.y, h.z);
-    }
-    pair_law(ctx.law, ctx.dt, b, n);
-    for k in 0..n {
-        let slot = closed.slot[k] as usize;
-        let row = closed.row[k] as usize;
-        let force = Vec3::new(b.fx[k], b.fy[k], b.fz[k]);
-        let cross = Vec3::new(b.cx[k], b.cy[k], b.cz[k]);
-        slots.history[slot] = Vec3::new(b.hx[k], b.hy[k], b.hz[k]);
-        slots
-            .out
-            .write(ctx.rev_slot[base + slot] as usize, PairOut { force, cross });
-        slots.row_force[row] += force;
-        slots.row_cross[row] += cross;
-    }
-}
-
-/// One grain–body contact: geometry by body kind, then the shared physics and law. The
-/// grain: centre `c` (m), radius `r` (m), mass `m` (kg), velocity `v` (m/s), spin `w`
-/// (rad/s); `xi` its spring against the body (m).
-#[allow(clippy::too_many_arguments)]
-#[inline]
-fn body_contact(
-    ctx: &GatherCtx,
-    c: Vec3,
-    r: f64,
-    m: f64,
-    v: Vec3,
-    w: Vec3,
-    body: u8,
-    xi: &mut Vec3,
-) -> BodyOut {
-    let laws = ctx.laws;
-    let (touch, law, v_body, face, face_normal) = if body == INTRUDER {
-        let Some(intr) = ctx.intruder else {
-            *xi = Vec3::ZERO;
-            return BodyOut::default();
-        };
-        match intr.touch(c, r) {
-            Some(t) => (
-                t.touch,
-                &laws.intruder,
-                intr.velocity(),
-                Some(t.face),
-                t.face_normal,
-            ),
-            None => {
-                *xi = Vec3::ZERO;
-                return BodyOut::default();
-            }
-        }
-    } else {
-        let wall = ctx.walls[body as usize];
-        match sphere_plane(c, r, wall.point, wall.normal) {
-            Some(t) => (t, &laws.wall, Vec3::ZERO, None, Vec3::ZERO),
-            None => {
-                *xi = Vec3::ZERO;
-                return BodyOut::default();
-            }
-        }
-    };
-    let phys = contact_physics(law, r, m, touch.overlap);
-    let v_rel = relative_velocity_body(v, w, r, touch.normal, v_body);
-    let f = hertz_mindlin(law, &phys, touch.normal, v_rel, xi, ctx.dt);
-    BodyOut {
-        force: f.force,
-        cross: touch.normal.cross(f.tangential),
-        face_normal,
-        touching: true,
-        face,
     }
 }
 
@@ -828,6 +401,50 @@ mod tests {
         );
         assert_eq!(fused.grains, single.grains);
         assert_eq!(fused.springs_by_id(), single.springs_by_id());
+    }
+
+    /// The parallel sweep splits the grains into ranges, one per thread; a long bed on 1 to 7
+    /// threads (up to 6 ranges, the inner ones with both edges) gives the same bits, with
+    /// contacts opening, closing and sliding and lists rebuilt.
+    #[test]
+    fn any_number_of_ranges_gives_the_same_bits() {
+        use crate::dem::bed::BedBuilder;
+        use crate::dem::sweep::parallel_ranges;
+        let spec = crate::spec::RunSpec::from_toml(
+            "[bed]\nwidth = 0.090\nlength = 0.025\nheight = 0.016\nseed = 5\n\
+             [intruder]\nradius = 0.0045\nheight = 0.006\nvelocity = 0.1\n",
+        )
+        .expect("the test spec is valid");
+        let mut start = BedBuilder::new(&spec).build().world;
+        for (k, v) in start.grains.vel.iter_mut().enumerate() {
+            *v = Vec3::new(0.15, -0.1, 0.3 * (k % 3) as f64 - 0.2);
+        }
+        let n = start.grains.len();
+        assert!(
+            parallel_ranges(n, start.pairs.reach, 7) >= 4,
+            "{n} grains, reach {}: too few ranges to test",
+            start.pairs.reach
+        );
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("a pool");
+            let mut w = start.clone();
+            pool.install(|| w.run(300));
+            w
+        };
+        let one = run(1);
+        assert!(one.rebuilds > start.rebuilds, "the stirred bed rebuilds");
+        for threads in [2, 3, 4, 7] {
+            let other = run(threads);
+            assert_eq!(other.grains, one.grains, "{threads} threads");
+            assert_eq!(
+                other.springs_by_id(),
+                one.springs_by_id(),
+                "{threads} threads"
+            );
+        }
     }
 
     /// A rebuild re-sorts the grains (new indices) and must carry every loaded tangential

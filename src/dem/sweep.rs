@@ -1,0 +1,801 @@
+//! The force pass of a step as one sweep over the grains: each grain's row of the half
+//! list (its contacts with higher-numbered partners), then, as soon as nothing can still add
+//! to it, the grain's gather (its force and torque, its wall and intruder contacts, the
+//! closing half kick and the next step's opening kick and drift).
+//!
+//! ```text
+//!   for i = 0, 1, … (grains in cell order):
+//!     row i:    every listed pair (i, j), j > i: detect, law (in lanes, 64 at a time),
+//!               F_ij onto i's row sum and −F_ij onto j's running sum
+//!     gather k: once the rows up to k are done (no later row lists k):
+//!               F_k = running sum + row sum + body contacts, then kick (and drift) k
+//! ```
+//!
+//! Rows only list higher partners, so grain k is final once row k is done: the sweep reads
+//! and writes each grain within a short window (`reach` = the largest j − i listed, about a
+//! horizontal layer of cells), and the state stays in cache between a grain's use as a
+//! partner and its own gather, where two passes over the whole bed would stream it twice.
+//!
+//! Parallel: the grains are split into contiguous ranges, one sweep per range on the rayon
+//! pool. The first `reach` grains of a range are also partners of the rows before it, so a
+//! range leaves them (their contacts go to per-pair slots, `PairList::out`) and its caller
+//! gathers them once both halves are done. Every sum runs in the same order whatever the
+//! split (gravity, partners ascending, the own row, bodies), so the trajectory is the same to
+//! the bit on any number of threads.
+
+use super::contact::{contact_physics, hertz_mindlin, relative_velocity_body, sphere_plane};
+use super::intruder::Intruder;
+use super::lanes::{pair_law, Batch, LANES};
+use super::neighbors::{BodyOut, PairOut, Wall, INTRUDER};
+use super::vec3::Vec3;
+use super::world::Laws;
+use std::marker::PhantomData;
+use std::ops::Range;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Parallel ranges per pool thread (more balance the load; each range gathers its first and
+/// last `reach` grains from per-pair slots, out of the one-pass order).
+const RANGES_PER_THREAD: usize = 1;
+
+/// Everything the sweep reads, and the shared state it updates.
+pub struct SweepCtx<'a> {
+    /// The half list: row starts, upper partners, reverse index (see `PairList`).
+    pub offsets: &'a [u32],
+    pub partner: &'a [u32],
+    pub rev_offsets: &'a [u32],
+    pub rev_slot: &'a [u32],
+    /// The largest j − i of a listed pair (i, j).
+    pub reach: usize,
+    /// The per-pair results, in reverse order, of contacts whose upper grain a range leaves
+    /// to its caller.
+    pub out: PairOutSlots<'a>,
+    /// Positions, velocities and spins.
+    pub state: SharedState<'a>,
+    /// Radius (m), mass (kg), 1/m (1/kg), 1/I (1/(kg·m²)) per grain.
+    pub radius: &'a [f64],
+    pub mass: &'a [f64],
+    pub inv_mass: &'a [f64],
+    pub inv_inertia: &'a [f64],
+    /// Positions at the last rebuild, m.
+    pub ref_pos: &'a [Vec3],
+    /// Body contacts: row starts per grain, body of each contact.
+    pub body_offsets: &'a [u32],
+    pub body: &'a [u8],
+    pub walls: &'a [Wall],
+    pub intruder: Option<&'a Intruder>,
+    pub laws: &'a Laws,
+    /// Gravitational acceleration, m/s².
+    pub gravity: Vec3,
+    /// Time step, s.
+    pub dt: f64,
+    /// The closing half kick's half step, s, if any.
+    pub kick: Option<f64>,
+    /// The next step's half step, s, if its opening kick and drift are fused in.
+    pub next: Option<f64>,
+}
+
+/// What the sweep writes, split by range: per listed pair of the range's rows, per grain of
+/// the range, per body contact of the range's grains.
+pub struct SweepSlots<'a> {
+    /// Tangential spring ξ per pair, m.
+    pub history: &'a mut [Vec3],
+    /// Whether each pair touched in this pass.
+    pub touched: &'a mut [bool],
+    /// Per grain: the force (N) and n × F_t (N) of its own row.
+    pub row_force: &'a mut [Vec3],
+    pub row_cross: &'a mut [Vec3],
+    /// Per grain: the running sums, gravity minus the forces of lower rows (N) and their
+    /// n × F_t (N).
+    pub run_force: &'a mut [Vec3],
+    pub run_cross: &'a mut [Vec3],
+    /// Per grain: the total force (N) and torque (N·m), written when the run ends.
+    pub force: &'a mut [Vec3],
+    pub torque: &'a mut [Vec3],
+    /// Per body contact: its result and its spring (m).
+    pub body_out: &'a mut [BodyOut],
+    pub body_history: &'a mut [Vec3],
+}
+
+impl SweepSlots<'_> {
+    /// Splits at grain `rows_at`, listed pair `pairs_at` and body contact `bodies_at` (all
+    /// relative to the start).
+    fn split_at(
+        &mut self,
+        rows_at: usize,
+        pairs_at: usize,
+        bodies_at: usize,
+    ) -> (SweepSlots<'_>, SweepSlots<'_>) {
+        let (h1, h2) = self.history.split_at_mut(pairs_at);
+        let (t1, t2) = self.touched.split_at_mut(pairs_at);
+        let (rf1, rf2) = self.row_force.split_at_mut(rows_at);
+        let (rc1, rc2) = self.row_cross.split_at_mut(rows_at);
+        let (sf1, sf2) = self.run_force.split_at_mut(rows_at);
+        let (sc1, sc2) = self.run_cross.split_at_mut(rows_at);
+        let (f1, f2) = self.force.split_at_mut(rows_at);
+        let (q1, q2) = self.torque.split_at_mut(rows_at);
+        let (o1, o2) = self.body_out.split_at_mut(bodies_at);
+        let (b1, b2) = self.body_history.split_at_mut(bodies_at);
+        (
+            SweepSlots {
+                history: h1,
+                touched: t1,
+                row_force: rf1,
+                row_cross: rc1,
+                run_force: sf1,
+                run_cross: sc1,
+                force: f1,
+                torque: q1,
+                body_out: o1,
+                body_history: b1,
+            },
+            SweepSlots {
+                history: h2,
+                touched: t2,
+                row_force: rf2,
+                row_cross: rc2,
+                run_force: sf2,
+                run_cross: sc2,
+                force: f2,
+                torque: q2,
+                body_out: o2,
+                body_history: b2,
+            },
+        )
+    }
+}
+
+/// The grains' positions (m), velocities (m/s) and spins (rad/s), shared by the tasks of
+/// the sweep: a grain is read as a partner by the rows of lower grains and written by its
+/// own gather.
+///
+/// The sweep orders the two: a grain is gathered only when every row that lists it is done
+/// (in its own range, or before the join that precedes its deferred gather), and a range
+/// never gathers the grains that rows of another running range can read. So no element is
+/// written while another task reads it.
+#[derive(Clone, Copy)]
+pub struct SharedState<'a> {
+    pos: *mut Vec3,
+    vel: *mut Vec3,
+    omega: *mut Vec3,
+    len: usize,
+    _state: PhantomData<&'a mut [Vec3]>,
+}
+
+// SAFETY: see the type: the sweep never writes an element that another task may read or
+// write at the same time.
+unsafe impl Send for SharedState<'_> {}
+unsafe impl Sync for SharedState<'_> {}
+
+impl<'a> SharedState<'a> {
+    pub fn new(pos: &'a mut [Vec3], vel: &'a mut [Vec3], omega: &'a mut [Vec3]) -> Self {
+        assert!(pos.len() == vel.len() && pos.len() == omega.len());
+        SharedState {
+            pos: pos.as_mut_ptr(),
+            vel: vel.as_mut_ptr(),
+            omega: omega.as_mut_ptr(),
+            len: pos.len(),
+            _state: PhantomData,
+        }
+    }
+
+    /// Position of grain `i`, m.
+    ///
+    /// # Safety
+    /// No other task writes grain `i` now (see the type).
+    #[inline(always)]
+    unsafe fn pos(self, i: usize) -> Vec3 {
+        assert!(i < self.len, "grain {i} out of {}", self.len);
+        unsafe { self.pos.add(i).read() }
+    }
+
+    /// Position (m), velocity (m/s) and spin (rad/s) of grain `i`.
+    ///
+    /// # Safety
+    /// As [`Self::pos`].
+    #[inline(always)]
+    unsafe fn get(self, i: usize) -> (Vec3, Vec3, Vec3) {
+        assert!(i < self.len, "grain {i} out of {}", self.len);
+        unsafe {
+            (
+                self.pos.add(i).read(),
+                self.vel.add(i).read(),
+                self.omega.add(i).read(),
+            )
+        }
+    }
+
+    /// Sets grain `i`'s state.
+    ///
+    /// # Safety
+    /// No other task reads or writes grain `i` now (see the type).
+    #[inline(always)]
+    unsafe fn set(self, i: usize, pos: Vec3, vel: Vec3, omega: Vec3) {
+        assert!(i < self.len, "grain {i} out of {}", self.len);
+        unsafe {
+            self.pos.add(i).write(pos);
+            self.vel.add(i).write(vel);
+            self.omega.add(i).write(omega);
+        }
+    }
+}
+
+/// The per-pair result slots in reverse order, shared by the tasks of the sweep. Every
+/// listed pair owns exactly one slot (`rev_slot` is a permutation) and only the task of its
+/// row writes it; a slot is read only by the gather of the pair's upper grain, after that
+/// row is done.
+#[derive(Clone, Copy)]
+pub struct PairOutSlots<'a> {
+    ptr: *mut PairOut,
+    len: usize,
+    _slots: PhantomData<&'a mut [PairOut]>,
+}
+
+// SAFETY: tasks write disjoint slots (one per pair, a permutation), and a slot is read only
+// after its writer has joined (see the type).
+unsafe impl Send for PairOutSlots<'_> {}
+unsafe impl Sync for PairOutSlots<'_> {}
+
+impl<'a> PairOutSlots<'a> {
+    pub fn new(out: &'a mut [PairOut]) -> Self {
+        PairOutSlots {
+            ptr: out.as_mut_ptr(),
+            len: out.len(),
+            _slots: PhantomData,
+        }
+    }
+
+    /// Writes slot `k`, which belongs to the calling task's pair.
+    #[inline(always)]
+    fn write(self, k: usize, value: PairOut) {
+        assert!(k < self.len, "pair slot {k} out of {}", self.len);
+        // SAFETY: in bounds (checked), and slot k is this pair's alone (see the type).
+        unsafe { self.ptr.add(k).write(value) }
+    }
+
+    /// Reads slot `k`.
+    ///
+    /// # Safety
+    /// The task that writes slot `k` has joined the caller (see the type).
+    #[inline(always)]
+    unsafe fn read(self, k: usize) -> PairOut {
+        assert!(k < self.len, "pair slot {k} out of {}", self.len);
+        unsafe { self.ptr.add(k).read() }
+    }
+}
+
+/// Runs the force pass over all `n` grains; returns the largest squared displacement since
+/// the last rebuild after the fused drift (0 without one), m².
+pub fn force_sweep(ctx: &SweepCtx, n: usize, mut slots: SweepSlots) -> f64 {
+    let ranges = parallel_ranges(n, ctx.reach, rayon::current_num_threads());
+    let edges = Edges {
+        left: None,
+        right: None,
+    };
+    sweep(ctx, 0..n, ranges, edges, &mut slots).max_disp2
+}
+
+/// The number of ranges the sweep of `n` grains splits into on `threads` threads: one per
+/// thread, every range at least two reaches long (so that its head and tail do not overlap
+/// and its rows reach no further than the next range).
+pub fn parallel_ranges(n: usize, reach: usize, threads: usize) -> usize {
+    if threads > 1 {
+        (threads * RANGES_PER_THREAD)
+            .min(n / (2 * reach + 1))
+            .max(1)
+    } else {
+        1
+    }
+}
+
+/// A range's neighbours in the parallel split, by the flags of their shared edges: `left`
+/// is set when the previous range's last `reach` rows (its tail) are done, `right` is set by
+/// this range when its tail is done. `None`: no neighbour on that side.
+#[derive(Clone, Copy)]
+struct Edges<'f> {
+    left: Option<&'f AtomicBool>,
+    right: Option<&'f AtomicBool>,
+}
+
+/// What a range's sweep did.
+struct Swept {
+    /// The largest squared displacement of its gathered grains, m².
+    max_disp2: f64,
+    /// Whether it gathered its head (its first `reach` grains, partners of the previous
+    /// range's tail); if not, the caller does after the join.
+    head_done: bool,
+}
+
+/// The sweep over `rows` (slots from `rows.start`) in `ranges` parallel ranges.
+fn sweep(
+    ctx: &SweepCtx,
+    rows: Range<usize>,
+    ranges: usize,
+    edges: Edges,
+    slots: &mut SweepSlots,
+) -> Swept {
+    if ranges < 2 {
+        return sweep_leaf(ctx, rows, edges, slots);
+    }
+    let left_ranges = ranges / 2;
+    let mid = balanced_split(ctx, &rows, left_ranges, ranges);
+    let pairs_at = (ctx.offsets[mid] - ctx.offsets[rows.start]) as usize;
+    let bodies_at = (ctx.body_offsets[mid] - ctx.body_offsets[rows.start]) as usize;
+    let edge = AtomicBool::new(false);
+    let (right_started, right_finished) = (AtomicBool::new(false), AtomicBool::new(false));
+    let (left, right) = {
+        let (mut s1, mut s2) = slots.split_at(mid - rows.start, pairs_at, bodies_at);
+        let left_edges = Edges {
+            left: edges.left,
+            right: Some(&edge),
+        };
+        let right_edges = Edges {
+            left: Some(&edge),
+            right: edges.right,
+        };
+        rayon::join(
+            || {
+                let swept = sweep(ctx, rows.start..mid, left_ranges, left_edges, &mut s1);
+                // Wait for the right half here, spinning, rather than in the join, which
+                // would put this thread to sleep and cost a wake-up at every step.
+                wait_for_other(&right_started, &right_finished);
+                swept
+            },
+            || {
+                right_started.store(true, Ordering::Relaxed);
+                let swept = sweep(
+                    ctx,
+                    mid..rows.end,
+                    ranges - left_ranges,
+                    right_edges,
+                    &mut s2,
+                );
+                right_finished.store(true, Ordering::Release);
+                swept
+            },
+        )
+    };
+    let mut max_disp2 = left.max_disp2.max(right.max_disp2);
+    if !right.head_done {
+        let head = mid..(mid + ctx.reach).min(rows.end);
+        max_disp2 = max_disp2.max(gather_slots(ctx, head, rows.start, slots));
+    }
+    Swept {
+        max_disp2,
+        head_done: left.head_done,
+    }
+}
+
+/// One range `rows` of the parallel split (slots from `rows.start`), in four parts:
+///
+/// 1. its tail rows (the last `reach`, which list grains of the next range), contributions
+///    to per-pair slots; then the `right` edge is set;
+/// 2. the other rows, gathering its middle grains (neither head nor tail) as soon as their
+///    rows are done, from running sums;
+/// 3. its tail grains, from the slots (all their rows are done);
+/// 4. its head grains once the previous range's tail is done (the `left` edge), from the
+///    slots.
+///
+/// A single range (no edges) is part 2 alone: the whole sweep in one pass.
+fn sweep_leaf(ctx: &SweepCtx, rows: Range<usize>, edges: Edges, slots: &mut SweepSlots) -> Swept {
+    let (start, end) = (rows.start, rows.end);
+    let head_end = match edges.left {
+        Some(_) => (start + ctx.reach).min(end),
+        None => start,
+    };
+    // (a range shorter than two reaches sends all its rows' contributions to the slots)
+    let tail_start = match edges.right {
+        Some(_) if end.saturating_sub(ctx.reach) >= head_end => end - ctx.reach,
+        Some(_) => start,
+        None => end,
+    };
+    let mut max_disp2 = 0.0f64;
+    if let Some(edge) = edges.right {
+        let nothing = tail_start..tail_start;
+        max_disp2 = sweep_rows(ctx, tail_start..end, start, nothing, slots);
+        edge.store(true, Ordering::Release);
+    }
+    let middle = head_end..tail_start;
+    max_disp2 = max_disp2.max(sweep_rows(ctx, start..tail_start, start, middle, slots));
+    let tail = tail_start.max(head_end)..end;
+    max_disp2 = max_disp2.max(gather_slots(ctx, tail, start, slots));
+    let head_done = edges.left.is_none_or(wait_for);
+    if edges.left.is_some() && head_done {
+        max_disp2 = max_disp2.max(gather_slots(ctx, start..head_end, start, slots));
+    }
+    Swept {
+        max_disp2,
+        head_done,
+    }
+}
+
+/// How long a range waits for the previous range's tail before leaving its head to the
+/// caller (the tail is the first thing a range does, so the wait is normally short).
+const WAIT_LIMIT: std::time::Duration = std::time::Duration::from_millis(2);
+
+/// Spins until `flag` is set (true) or [`WAIT_LIMIT`] has passed (false): a spin, where a
+/// join would put the thread to sleep and cost a wake-up.
+fn wait_for(flag: &AtomicBool) -> bool {
+    spin_until(
+        || flag.load(Ordering::Acquire),
+        |waited| waited > WAIT_LIMIT,
+    )
+}
+
+/// Spins until `done` (true) or `give_up(time waited)` (false).
+fn spin_until(done: impl Fn() -> bool, give_up: impl Fn(std::time::Duration) -> bool) -> bool {
+    let start = std::time::Instant::now();
+    let mut spins = 0u32;
+    while !done() {
+        std::hint::spin_loop();
+        spins = spins.wrapping_add(1);
+        if spins.is_multiple_of(64) && give_up(start.elapsed()) {
+            return done();
+        }
+    }
+    true
+}
+
+/// Spins until the other half of a join has `finished`, if it has `started` on another
+/// thread (if it has not started soon, it waits in this thread's queue and the join runs it
+/// here), at most [`WAIT_LIMIT`].
+fn wait_for_other(started: &AtomicBool, finished: &AtomicBool) {
+    spin_until(
+        || finished.load(Ordering::Acquire),
+        |waited| waited > WAIT_LIMIT || (!started.load(Ordering::Relaxed) && waited > START_LIMIT),
+    );
+}
+
+/// How long the left half of a join waits for the right half to start on another thread.
+const START_LIMIT: std::time::Duration = std::time::Duration::from_micros(50);
+
+/// The row that splits `rows` into `left` : `ranges − left` shares of work (a listed pair
+/// and a grain's gather count about the same), leaving every range at least two reaches.
+fn balanced_split(ctx: &SweepCtx, rows: &Range<usize>, left: usize, ranges: usize) -> usize {
+    let work = |i: usize| ctx.offsets[i] as usize + i;
+    let (w0, w1) = (work(rows.start), work(rows.end));
+    let target = w0 + (w1 - w0) * left / ranges;
+    // the first row whose work reaches the target (work is non-decreasing)
+    let (mut lo, mut hi) = (rows.start, rows.end);
+    while lo < hi {
+        let m = lo + (hi - lo) / 2;
+        if work(m) < target {
+            lo = m + 1;
+        } else {
+            hi = m;
+        }
+    }
+    let min_len = 2 * ctx.reach + 1;
+    let earliest = rows.start + min_len * left;
+    let latest = rows.end.saturating_sub(min_len * (ranges - left));
+    lo.clamp(earliest.min(latest), latest.max(earliest))
+}
+
+/// Gathers `grains` from their pair slots (slots from grain `row_base`); returns their
+/// largest squared displacement, m².
+fn gather_slots(
+    ctx: &SweepCtx,
+    grains: Range<usize>,
+    row_base: usize,
+    slots: &mut SweepSlots,
+) -> f64 {
+    let body_base = ctx.body_offsets[row_base] as usize;
+    let mut max_disp2 = 0.0f64;
+    for i in grains {
+        let d2 = gather_grain(ctx, i, row_base, body_base, slots, Sums::Slots);
+        max_disp2 = max_disp2.max(d2);
+    }
+    max_disp2
+}
+
+/// Where a grain's contacts with lower grains are summed.
+#[derive(Clone, Copy, PartialEq)]
+enum Sums {
+    /// In its running sums (its gather is in the range of those rows).
+    Running,
+    /// In the pairs' result slots (it is gathered after a join).
+    Slots,
+}
+
+/// The closed contacts waiting for the lane law: their slots (relative to the range's first
+/// pair), rows (relative to its first row), and the batch.
+struct Closed {
+    slot: [u32; LANES],
+    row: [u32; LANES],
+    batch: Batch,
+}
+
+/// Rows `rows` in order (slots from grain `row_base`), gathering each grain of `zone` as soon
+/// as the rows up to it are done; contributions to `zone` go to its running sums, all others
+/// to the pair slots. The detection has no branch on the open/closed state of a pair
+/// (unpredictable: about 40% of the listed pairs are open); closed contacts are gathered
+/// [`LANES`] at a time into a structure of arrays for the lane law ([`pair_law`]).
+fn sweep_rows(
+    ctx: &SweepCtx,
+    rows: Range<usize>,
+    row_base: usize,
+    zone: Range<usize>,
+    slots: &mut SweepSlots,
+) -> f64 {
+    if rows.is_empty() {
+        return 0.0;
+    }
+    let pair_base = ctx.offsets[row_base] as usize;
+    // A running sum starts (from gravity) before the first row that can reach its grain.
+    let start_sum = |slots: &mut SweepSlots, j: usize| {
+        slots.run_force[j - row_base] = ctx.gravity * ctx.mass[j];
+        slots.run_cross[j - row_base] = Vec3::ZERO;
+    };
+    for j in zone.start..zone.end.min(rows.start + ctx.reach + 1) {
+        start_sum(slots, j);
+    }
+    let mut closed = Closed {
+        slot: [0; LANES],
+        row: [0; LANES],
+        batch: Batch::default(),
+    };
+    // Kept out of `closed` so that it stays in a register.
+    let mut n_closed = 0;
+    let mut gathered = zone.start;
+    let mut max_disp2 = 0.0f64;
+    for i in rows.clone() {
+        let reached = i + ctx.reach;
+        if i > rows.start && zone.contains(&reached) {
+            start_sum(slots, reached);
+        }
+        // SAFETY: grain i and its partners are not gathered yet: no task writes them now.
+        let xi = unsafe { ctx.state.pos(i) };
+        let ri = ctx.radius[i];
+        // the row's sums start here, before any batch holding its contacts is flushed
+        slots.row_force[i - row_base] = Vec3::ZERO;
+        slots.row_cross[i - row_base] = Vec3::ZERO;
+        for p in ctx.offsets[i] as usize..ctx.offsets[i + 1] as usize {
+            let j = ctx.partner[p] as usize;
+            let slot = p - pair_base;
+            let rsum = ri + ctx.radius[j];
+            // SAFETY: as for grain i.
+            let r2 = (xi - unsafe { ctx.state.pos(j) }).norm2();
+            let touching = r2 < rsum * rsum && r2 != 0.0;
+            // A contact that has just opened: clear its slot and spring (rare, so the
+            // branch is predictable).
+            let just_opened = slots.touched[slot] as u8 > touching as u8;
+            if just_opened {
+                slots.history[slot] = Vec3::ZERO;
+                ctx.out.write(ctx.rev_slot[p] as usize, PairOut::OPEN);
+            }
+            slots.touched[slot] = touching;
+            closed.slot[n_closed] = slot as u32;
+            closed.row[n_closed] = (i - row_base) as u32;
+            n_closed += touching as usize;
+            if n_closed == LANES {
+                // every row before i is done
+                let ready = gathered..i.min(zone.end).max(gathered);
+                gathered = ready.end;
+                let d2 = flush(ctx, row_base, &zone, &mut closed, n_closed, slots, ready);
+                max_disp2 = max_disp2.max(d2);
+                n_closed = 0;
+            }
+        }
+    }
+    let ready = gathered..zone.end.max(gathered);
+    let d2 = flush(ctx, row_base, &zone, &mut closed, n_closed, slots, ready);
+    max_disp2.max(d2)
+}
+
+/// Runs the law on the `n` buffered contacts, then gathers `grains` (whose rows are now
+/// done) from their running sums; returns their largest squared displacement, m². Kept out
+/// of line so that the detection loop keeps its state in registers.
+#[inline(never)]
+fn flush(
+    ctx: &SweepCtx,
+    row_base: usize,
+    zone: &Range<usize>,
+    closed: &mut Closed,
+    n: usize,
+    slots: &mut SweepSlots,
+    grains: Range<usize>,
+) -> f64 {
+    let pair_base = ctx.offsets[row_base] as usize;
+    let body_base = ctx.body_offsets[row_base] as usize;
+    pair_batch(ctx, row_base, pair_base, zone, closed, n, slots);
+    let mut max_disp2 = 0.0f64;
+    for k in grains {
+        let d2 = gather_grain(ctx, k, row_base, body_base, slots, Sums::Running);
+        max_disp2 = max_disp2.max(d2);
+    }
+    max_disp2
+}
+
+/// Gathers the `n` buffered closed contacts into the batch, applies the lane law, scatters
+/// the results back in list order: springs, the row sums, and the upper grain's running sums
+/// (if `zone`, the range's gathered grains, holds it) or its pair slot.
+fn pair_batch(
+    ctx: &SweepCtx,
+    row_base: usize,
+    pair_base: usize,
+    zone: &Range<usize>,
+    closed: &mut Closed,
+    n: usize,
+    slots: &mut SweepSlots,
+) {
+    let b = &mut closed.batch;
+    for k in 0..n {
+        let slot = closed.slot[k] as usize;
+        let i = row_base + closed.row[k] as usize;
+        let j = ctx.partner[pair_base + slot] as usize;
+        let (ri, rj) = (ctx.radius[i], ctx.radius[j]);
+        // SAFETY: neither grain is gathered before this batch is done (their rows are not).
+        let ((xi, vi, wi), (xj, vj, wj)) = unsafe { (ctx.state.get(i), ctx.state.get(j)) };
+        let d = xi - xj;
+        let dv = vi - vj;
+        let w = wi * ri + wj * rj;
+        let h = slots.history[slot];
+        (b.dx[k], b.dy[k], b.dz[k]) = (d.x, d.y, d.z);
+        (b.ri[k], b.rj[k]) = (ri, rj);
+        (b.mi[k], b.mj[k]) = (ctx.mass[i], ctx.mass[j]);
+        (b.vx[k], b.vy[k], b.vz[k]) = (dv.x, dv.y, dv.z);
+        (b.wx[k], b.wy[k], b.wz[k]) = (w.x, w.y, w.z);
+        (b.hx[k], b.hy[k], b.hz[k]) = (h.x, h.y, h.z);
+    }
+    pair_law(&ctx.laws.grain, ctx.dt, b, n);
+    for k in 0..n {
+        let slot = closed.slot[k] as usize;
+        let row = closed.row[k] as usize;
+        let p = pair_base + slot;
+        let j = ctx.partner[p] as usize;
+        let force = Vec3::new(b.fx[k], b.fy[k], b.fz[k]);
+        let cross = Vec3::new(b.cx[k], b.cy[k], b.cz[k]);
+        slots.history[slot] = Vec3::new(b.hx[k], b.hy[k], b.hz[k]);
+        if zone.contains(&j) {
+            slots.run_force[j - row_base] -= force;
+            slots.run_cross[j - row_base] += cross;
+        } else {
+            ctx.out
+                .write(ctx.rev_slot[p] as usize, PairOut { force, cross });
+        }
+        slots.row_force[row] += force;
+        slots.row_cross[row] += cross;
+    }
+}
+
+/// Gathers grain `i` (slots relative to grain `row_base` and body contact `body_base`):
+/// its force and torque summed in a fixed order (gravity, the pairs where it is the upper
+/// partner ascending, its own row, its bodies), then the kicks and the drift. Returns the
+/// squared displacement since the last rebuild after the drift, m².
+#[inline(always)]
+fn gather_grain(
+    ctx: &SweepCtx,
+    i: usize,
+    row_base: usize,
+    body_base: usize,
+    slots: &mut SweepSlots,
+    sums: Sums,
+) -> f64 {
+    let k = i - row_base;
+    let (r, m) = (ctx.radius[i], ctx.mass[i]);
+    let (mut f, mut cross) = match sums {
+        Sums::Running => (slots.run_force[k], slots.run_cross[k]),
+        Sums::Slots => {
+            let mut f = ctx.gravity * m;
+            let mut cross = Vec3::ZERO;
+            for s in ctx.rev_offsets[i] as usize..ctx.rev_offsets[i + 1] as usize {
+                // SAFETY: the rows listing grain i are done and joined (see `sweep`).
+                let o = unsafe { ctx.out.read(s) };
+                f -= o.force;
+                cross += o.cross;
+            }
+            (f, cross)
+        }
+    };
+    f += slots.row_force[k];
+    cross += slots.row_cross[k];
+    // SAFETY: every row that reads grain i is done; no other task touches it now.
+    let (mut pos, mut vel, mut omega) = unsafe { ctx.state.get(i) };
+    for q in ctx.body_offsets[i] as usize..ctx.body_offsets[i + 1] as usize {
+        let slot = q - body_base;
+        let o = body_contact(
+            ctx,
+            pos,
+            r,
+            m,
+            vel,
+            omega,
+            ctx.body[q],
+            &mut slots.body_history[slot],
+        );
+        slots.body_out[slot] = o;
+        f += o.force;
+        cross += o.cross;
+    }
+    let t = cross * (-r);
+    if ctx.next.is_none() {
+        // Within a run the next drift uses f and t directly; the arrays are only read
+        // between runs (the first kick of the next run, output).
+        slots.force[k] = f;
+        slots.torque[k] = t;
+    }
+    let (inv_m, inv_i) = (ctx.inv_mass[i], ctx.inv_inertia[i]);
+    if let Some(h) = ctx.kick {
+        half_kick(&mut vel, &mut omega, f, t, h, inv_m, inv_i);
+    }
+    let mut disp2 = 0.0;
+    if let Some(h) = ctx.next {
+        half_kick(&mut vel, &mut omega, f, t, h, inv_m, inv_i);
+        pos += vel * ctx.dt;
+        disp2 = (pos - ctx.ref_pos[i]).norm2();
+    }
+    // SAFETY: as above.
+    unsafe { ctx.state.set(i, pos, vel, omega) };
+    disp2
+}
+
+/// A half kick over `h` (s) of a grain's velocity (m/s) and spin (rad/s) by its force `f`
+/// (N) and torque `t` (N·m), with 1/m (1/kg) and 1/I (1/(kg·m²)).
+#[inline(always)]
+pub fn half_kick(
+    vel: &mut Vec3,
+    omega: &mut Vec3,
+    f: Vec3,
+    t: Vec3,
+    h: f64,
+    inv_m: f64,
+    inv_i: f64,
+) {
+    *vel += f * (h * inv_m);
+    *omega += t * (h * inv_i);
+}
+
+/// One grain–body contact: geometry by body kind, then the shared physics and law. The
+/// grain: centre `c` (m), radius `r` (m), mass `m` (kg), velocity `v` (m/s), spin `w`
+/// (rad/s); `xi` its spring against the body (m).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn body_contact(
+    ctx: &SweepCtx,
+    c: Vec3,
+    r: f64,
+    m: f64,
+    v: Vec3,
+    w: Vec3,
+    body: u8,
+    xi: &mut Vec3,
+) -> BodyOut {
+    let laws = ctx.laws;
+    let (touch, law, v_body, face, face_normal) = if body == INTRUDER {
+        let Some(intr) = ctx.intruder else {
+            *xi = Vec3::ZERO;
+            return BodyOut::default();
+        };
+        match intr.touch(c, r) {
+            Some(t) => (
+                t.touch,
+                &laws.intruder,
+                intr.velocity(),
+                Some(t.face),
+                t.face_normal,
+            ),
+            None => {
+                *xi = Vec3::ZERO;
+                return BodyOut::default();
+            }
+        }
+    } else {
+        let wall = ctx.walls[body as usize];
+        match sphere_plane(c, r, wall.point, wall.normal) {
+            Some(t) => (t, &laws.wall, Vec3::ZERO, None, Vec3::ZERO),
+            None => {
+                *xi = Vec3::ZERO;
+                return BodyOut::default();
+            }
+        }
+    };
+    let phys = contact_physics(law, r, m, touch.overlap);
+    let v_rel = relative_velocity_body(v, w, r, touch.normal, v_body);
+    let f = hertz_mindlin(law, &phys, touch.normal, v_rel, xi, ctx.dt);
+    BodyOut {
+        force: f.force,
+        cross: touch.normal.cross(f.tangential),
+        face_normal,
+        touching: true,
+        face,
+    }
+}
