@@ -12,16 +12,19 @@
 //! ```
 //!
 //! Rows only list higher partners, so grain k is final once row k is done: the sweep reads
-//! and writes each grain within a short window (`reach` = the largest j − i listed, about a
-//! horizontal layer of cells), and the state stays in cache between a grain's use as a
-//! partner and its own gather, where two passes over the whole bed would stream it twice.
+//! and writes each grain within a short window (`reach` = the largest j − i listed, about one
+//! slab of cells across the bed's two shorter extents), and the state stays in cache between
+//! a grain's use as a partner and its own gather, where two passes over the whole bed would
+//! stream it twice (at 200,000 grains the bed no longer fits in cache).
 //!
-//! Parallel: the grains are split into contiguous ranges, one sweep per range on the rayon
-//! pool. The first `reach` grains of a range are also partners of the rows before it, so a
-//! range leaves them (their contacts go to per-pair slots, `PairList::out`) and its caller
-//! gathers them once both halves are done. Every sum runs in the same order whatever the
-//! split (gravity, partners ascending, the own row, bodies), so the trajectory is the same to
-//! the bit on any number of threads.
+//! Parallel: the grains are split into contiguous ranges, one per thread, each at least two
+//! reaches long. A range's last `reach` rows (its tail) list grains of the next range (its
+//! head), so each range first does its tail rows and raises a flag, then its other rows in
+//! one pass; its head and tail grains are summed from per-pair slots (`PairList::out`), the
+//! head once the previous range's flag is up. The threads wait for each other by spinning on
+//! flags (a few microseconds), not in a join that would put them to sleep. Every sum runs in
+//! the same order whatever the split (gravity, partners ascending, the own row, bodies), so
+//! the trajectory is the same to the bit on any number of threads.
 
 use super::contact::{contact_physics, hertz_mindlin, relative_velocity_body, sphere_plane};
 use super::intruder::Intruder;
@@ -33,8 +36,9 @@ use std::marker::PhantomData;
 use std::ops::Range;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-/// Parallel ranges per pool thread (more balance the load; each range gathers its first and
-/// last `reach` grains from per-pair slots, out of the one-pass order).
+/// Parallel ranges per pool thread (more would balance a disturbed machine better, but each
+/// range sums its first and last `reach` grains from per-pair slots, out of the one-pass
+/// order; one per thread measured fastest).
 const RANGES_PER_THREAD: usize = 1;
 
 /// Everything the sweep reads, and the shared state it updates.
@@ -186,6 +190,16 @@ impl<'a> SharedState<'a> {
     unsafe fn pos(self, i: usize) -> Vec3 {
         assert!(i < self.len, "grain {i} out of {}", self.len);
         unsafe { self.pos.add(i).read() }
+    }
+
+    /// Velocity (m/s) and spin (rad/s) of grain `i`.
+    ///
+    /// # Safety
+    /// As [`Self::pos`].
+    #[inline(always)]
+    unsafe fn motion(self, i: usize) -> (Vec3, Vec3) {
+        assert!(i < self.len, "grain {i} out of {}", self.len);
+        unsafe { (self.vel.add(i).read(), self.omega.add(i).read()) }
     }
 
     /// Position (m), velocity (m/s) and spin (rad/s) of grain `i`.
@@ -551,9 +565,11 @@ fn sweep_rows(
         for p in ctx.offsets[i] as usize..ctx.offsets[i + 1] as usize {
             let j = ctx.partner[p] as usize;
             let slot = p - pair_base;
-            let rsum = ri + ctx.radius[j];
+            let rj = ctx.radius[j];
+            let rsum = ri + rj;
             // SAFETY: as for grain i.
-            let r2 = (xi - unsafe { ctx.state.pos(j) }).norm2();
+            let d = xi - unsafe { ctx.state.pos(j) };
+            let r2 = d.norm2();
             let touching = r2 < rsum * rsum && r2 != 0.0;
             // A contact that has just opened: clear its slot and spring (rare, so the
             // branch is predictable).
@@ -563,8 +579,13 @@ fn sweep_rows(
                 ctx.out.write(ctx.rev_slot[p] as usize, PairOut::OPEN);
             }
             slots.touched[slot] = touching;
-            closed.slot[n_closed] = slot as u32;
-            closed.row[n_closed] = (i - row_base) as u32;
+            // written for every pair, kept for the closed ones (n_closed < LANES here)
+            let k = n_closed % LANES;
+            closed.slot[k] = slot as u32;
+            closed.row[k] = (i - row_base) as u32;
+            let b = &mut closed.batch;
+            (b.dx[k], b.dy[k], b.dz[k]) = (d.x, d.y, d.z);
+            (b.ri[k], b.rj[k]) = (ri, rj);
             n_closed += touching as usize;
             if n_closed == LANES {
                 // every row before i is done
@@ -617,20 +638,18 @@ fn pair_batch(
     n: usize,
     slots: &mut SweepSlots,
 ) {
+    // d = x_i − x_j and the radii are in the batch already (from the detection)
     let b = &mut closed.batch;
     for k in 0..n {
         let slot = closed.slot[k] as usize;
         let i = row_base + closed.row[k] as usize;
         let j = ctx.partner[pair_base + slot] as usize;
-        let (ri, rj) = (ctx.radius[i], ctx.radius[j]);
+        let (ri, rj) = (b.ri[k], b.rj[k]);
         // SAFETY: neither grain is gathered before this batch is done (their rows are not).
-        let ((xi, vi, wi), (xj, vj, wj)) = unsafe { (ctx.state.get(i), ctx.state.get(j)) };
-        let d = xi - xj;
+        let ((vi, wi), (vj, wj)) = unsafe { (ctx.state.motion(i), ctx.state.motion(j)) };
         let dv = vi - vj;
         let w = wi * ri + wj * rj;
         let h = slots.history[slot];
-        (b.dx[k], b.dy[k], b.dz[k]) = (d.x, d.y, d.z);
-        (b.ri[k], b.rj[k]) = (ri, rj);
         (b.mi[k], b.mj[k]) = (ctx.mass[i], ctx.mass[j]);
         (b.vx[k], b.vy[k], b.vz[k]) = (dv.x, dv.y, dv.z);
         (b.wx[k], b.wy[k], b.wz[k]) = (w.x, w.y, w.z);
