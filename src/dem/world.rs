@@ -134,6 +134,12 @@ impl World {
         self.pairs.len()
     }
 
+    /// The largest j − i of a listed pair (i, j): how far ahead in memory a grain's
+    /// partners lie, the window the force sweep keeps in cache (grains).
+    pub fn list_reach(&self) -> usize {
+        self.pairs.reach
+    }
+
     /// Number of closed grain–grain contacts in the last force pass.
     pub fn closed_pair_contacts(&self) -> usize {
         self.pairs.touched.iter().filter(|&&t| t).count()
