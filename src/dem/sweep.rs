@@ -50,8 +50,8 @@ pub struct SweepCtx<'a> {
     pub rev_slot: &'a [u32],
     /// The largest j − i of a listed pair (i, j).
     pub reach: usize,
-    /// The per-pair results, in reverse order, of contacts whose upper grain a range leaves
-    /// to its caller.
+    /// The per-pair results, in reverse order, of contacts whose upper grain is among a
+    /// range's first or last `reach` grains (summed out of the one-pass order).
     pub out: PairOutSlots<'a>,
     /// Positions, velocities and spins.
     pub state: SharedState<'a>,
@@ -153,8 +153,9 @@ impl SweepSlots<'_> {
 /// own gather.
 ///
 /// The sweep orders the two: a grain is gathered only when every row that lists it is done
-/// (in its own range, or before the join that precedes its deferred gather), and a range
-/// never gathers the grains that rows of another running range can read. So no element is
+/// (in its own range, or, for a range's first grains, in the previous range's tail, whose
+/// flag it waits for), and a range never gathers the grains that rows of another running
+/// range can read. So no element is
 /// written while another task reads it.
 #[derive(Clone, Copy)]
 pub struct SharedState<'a> {
@@ -506,7 +507,7 @@ fn gather_slots(
 enum Sums {
     /// In its running sums (its gather is in the range of those rows).
     Running,
-    /// In the pairs' result slots (it is gathered after a join).
+    /// In the pairs' result slots (it is among a range's first or last `reach` grains).
     Slots,
 }
 
