@@ -697,6 +697,8 @@ fn cmd_bench(threads: usize, steps: u64, grains: Option<usize>, cache: &BedCache
         world.rebuilds - rebuilds_before,
         world.heap_bytes() as f64 / n as f64
     );
+    let ranges: Vec<String> = world.range_sizes().iter().map(|r| r.to_string()).collect();
+    println!("range_grains={}", ranges.join(","));
     println!("particle_steps_per_s={rate:.0}");
     Ok(())
 }

@@ -18,7 +18,8 @@
 //! stream it twice (at 200,000 grains the bed no longer fits in cache).
 //!
 //! Parallel: the grains are split into contiguous ranges, one per thread, each at least two
-//! reaches long. A range's last `reach` rows (its tail) list grains of the next range (its
+//! reaches long, with shares of the work that follow the threads' measured speeds
+//! ([`Split`]: a slow core gets fewer grains). A range's last `reach` rows (its tail) list grains of the next range (its
 //! head), so each range first does its tail rows and raises a flag, then its other rows in
 //! one pass; its head and tail grains are summed from per-pair slots (`PairList::out`), the
 //! head once the previous range's flag is up. The threads wait for each other by spinning on
@@ -34,7 +35,7 @@ use super::vec3::Vec3;
 use super::world::Laws;
 use std::marker::PhantomData;
 use std::ops::Range;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 /// Parallel ranges per pool thread (more would balance a disturbed machine better, but each
 /// range sums its first and last `reach` grains from per-pair slots, out of the one-pass
@@ -278,15 +279,158 @@ impl<'a> PairOutSlots<'a> {
     }
 }
 
-/// Runs the force pass over all `n` grains; returns the largest squared displacement since
-/// the last rebuild after the fused drift (0 without one), m².
-pub fn force_sweep(ctx: &SweepCtx, n: usize, mut slots: SweepSlots) -> f64 {
+/// Runs the force pass over all `n` grains, split as `split` plans it (and measuring the
+/// ranges for the next plan); returns the largest squared displacement since the last
+/// rebuild after the fused drift (0 without one), m².
+pub fn force_sweep(ctx: &SweepCtx, n: usize, mut slots: SweepSlots, split: &mut Split) -> f64 {
     let ranges = parallel_ranges(n, ctx.reach, rayon::current_num_threads());
+    split.plan(ctx, n, ranges);
     let edges = Edges {
         left: None,
         right: None,
     };
-    sweep(ctx, 0..n, ranges, edges, &mut slots).max_disp2
+    let max_disp2 = sweep(ctx, split, 0..ranges, edges, &mut slots).max_disp2;
+    split.learn(ctx);
+    max_disp2
+}
+
+/// Where the parallel sweep splits the grains. Each range's share of the work (listed pairs
+/// plus grains) follows the measured speed of the thread that ran it in the last steps, so a
+/// core that runs slower (shared with another guest, a different clock) gets fewer grains
+/// and the other does not wait for it. The split changes no result: every sum runs in the
+/// same order wherever the boundaries are, only who waits for whom changes.
+#[derive(Debug, Default)]
+pub struct Split {
+    /// Per range: smoothed speed, work units per nanosecond (0: not measured yet).
+    speed: Vec<f64>,
+    /// Per range: its busy time in the last sweep, waits excluded, ns.
+    busy_ns: Vec<AtomicU64>,
+    /// The range boundaries, rows: one more than the ranges, from 0 to n.
+    bounds: Vec<usize>,
+    /// Fixed shares (tests): the speeds are not learned.
+    pinned: bool,
+}
+
+/// How fast a range's speed estimate follows its measurements (the weight of the last
+/// step): a few tens of steps smooth out single slow steps (a preemption, an interrupt)
+/// and still follow a core that slows for a second.
+const SPEED_SMOOTHING: f64 = 0.1;
+
+impl Split {
+    /// A split with fixed work shares per range (relative weights, at least one range):
+    /// to test that the results do not depend on where the boundaries are.
+    pub fn pinned(shares: Vec<f64>) -> Self {
+        Split {
+            busy_ns: shares.iter().map(|_| AtomicU64::new(0)).collect(),
+            bounds: vec![0; shares.len() + 1],
+            speed: shares,
+            pinned: true,
+        }
+    }
+
+    /// The range boundaries of the last sweep, rows (empty before the first).
+    pub fn bounds(&self) -> &[usize] {
+        &self.bounds
+    }
+
+    /// The boundaries of `ranges` ranges over `n` grains: work shares in proportion to the
+    /// speeds, every range at least two reaches long (see [`parallel_ranges`]).
+    fn plan(&mut self, ctx: &SweepCtx, n: usize, ranges: usize) {
+        if self.speed.len() != ranges {
+            if self.pinned {
+                // fixed shares for another number of ranges than the sweep can use here
+                self.pinned = false;
+            }
+            self.speed = vec![0.0; ranges];
+            self.busy_ns = (0..ranges).map(|_| AtomicU64::new(0)).collect();
+            self.bounds = vec![0; ranges + 1];
+        }
+        let measured = self.speed.iter().all(|&s| s > 0.0);
+        let weights: &[f64] = if measured { &self.speed } else { &[] };
+        let work = |i: usize| ctx.offsets[i] as usize + i;
+        plan_bounds(work, n, 2 * ctx.reach + 1, weights, &mut self.bounds);
+    }
+
+    /// Updates the speeds from the last sweep's busy times.
+    fn learn(&mut self, ctx: &SweepCtx) {
+        if self.pinned || self.speed.len() < 2 {
+            return;
+        }
+        let work = |i: usize| ctx.offsets[i] as usize + i;
+        for r in 0..self.speed.len() {
+            let busy = self.busy_ns[r].load(Ordering::Relaxed);
+            if busy == 0 {
+                continue;
+            }
+            let measured = (work(self.bounds[r + 1]) - work(self.bounds[r])) as f64 / busy as f64;
+            let s = &mut self.speed[r];
+            *s = if *s > 0.0 {
+                *s + SPEED_SMOOTHING * (measured - *s)
+            } else {
+                measured
+            };
+        }
+    }
+}
+
+/// The split is scheduling, not state: two worlds that differ only in it are equal.
+impl PartialEq for Split {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+/// A copy starts measuring afresh (it may run on other threads).
+impl Clone for Split {
+    fn clone(&self) -> Self {
+        if self.pinned {
+            Split::pinned(self.speed.clone())
+        } else {
+            Split::default()
+        }
+    }
+}
+
+/// Fills `bounds` (ranges + 1 rows, from 0 to `n`) so that range r gets a share of the
+/// `work` (cumulative work before a row, non-decreasing) in proportion to `weights[r]`
+/// (equal shares if `weights` is empty), every range at least `min_len` rows where
+/// `n` allows.
+fn plan_bounds(
+    work: impl Fn(usize) -> usize,
+    n: usize,
+    min_len: usize,
+    weights: &[f64],
+    bounds: &mut [usize],
+) {
+    let ranges = bounds.len() - 1;
+    let weight = |r: usize| weights.get(r).copied().unwrap_or(1.0);
+    let total_weight: f64 = (0..ranges).map(weight).sum();
+    let (first_work, total_work) = (work(0), (work(n) - work(0)) as f64);
+    bounds[0] = 0;
+    bounds[ranges] = n;
+    let mut cumulative = 0.0;
+    for r in 1..ranges {
+        cumulative += weight(r - 1);
+        let target = first_work + (total_work * cumulative / total_weight) as usize;
+        let row = first_row_reaching(&work, target, n);
+        let earliest = bounds[r - 1] + min_len;
+        let latest = n.saturating_sub(min_len * (ranges - r));
+        bounds[r] = row.clamp(earliest.min(latest), latest.max(earliest));
+    }
+}
+
+/// The first row in `0..=n` whose `work` reaches `target` (`work` non-decreasing).
+fn first_row_reaching(work: &impl Fn(usize) -> usize, target: usize, n: usize) -> usize {
+    let (mut lo, mut hi) = (0, n);
+    while lo < hi {
+        let m = lo + (hi - lo) / 2;
+        if work(m) < target {
+            lo = m + 1;
+        } else {
+            hi = m;
+        }
+    }
+    lo
 }
 
 /// The number of ranges the sweep of `n` grains splits into on `threads` threads: one per
@@ -318,21 +462,28 @@ struct Swept {
     /// Whether it gathered its head (its first `reach` grains, partners of the previous
     /// range's tail); if not, the caller does after the join.
     head_done: bool,
+    /// A single range's time at work, waits excluded, ns.
+    busy_ns: u64,
 }
 
-/// The sweep over `rows` (slots from `rows.start`) in `ranges` parallel ranges.
+/// The sweep over the parallel `ranges` of `split` (slots from their first row).
 fn sweep(
     ctx: &SweepCtx,
-    rows: Range<usize>,
-    ranges: usize,
+    split: &Split,
+    ranges: Range<usize>,
     edges: Edges,
     slots: &mut SweepSlots,
 ) -> Swept {
-    if ranges < 2 {
-        return sweep_leaf(ctx, rows, edges, slots);
+    let rows = split.bounds[ranges.start]..split.bounds[ranges.end];
+    if ranges.len() < 2 {
+        let swept = sweep_leaf(ctx, rows, edges, slots);
+        if let Some(busy) = split.busy_ns.get(ranges.start) {
+            busy.store(swept.busy_ns, Ordering::Relaxed);
+        }
+        return swept;
     }
-    let left_ranges = ranges / 2;
-    let mid = balanced_split(ctx, &rows, left_ranges, ranges);
+    let mid_range = ranges.start + ranges.len() / 2;
+    let mid = split.bounds[mid_range];
     let pairs_at = (ctx.offsets[mid] - ctx.offsets[rows.start]) as usize;
     let bodies_at = (ctx.body_offsets[mid] - ctx.body_offsets[rows.start]) as usize;
     let edge = AtomicBool::new(false);
@@ -349,7 +500,7 @@ fn sweep(
         };
         rayon::join(
             || {
-                let swept = sweep(ctx, rows.start..mid, left_ranges, left_edges, &mut s1);
+                let swept = sweep(ctx, split, ranges.start..mid_range, left_edges, &mut s1);
                 // Wait for the right half here, spinning, rather than in the join, which
                 // would put this thread to sleep and cost a wake-up at every step.
                 wait_for_other(&right_started, &right_finished);
@@ -357,13 +508,7 @@ fn sweep(
             },
             || {
                 right_started.store(true, Ordering::Relaxed);
-                let swept = sweep(
-                    ctx,
-                    mid..rows.end,
-                    ranges - left_ranges,
-                    right_edges,
-                    &mut s2,
-                );
+                let swept = sweep(ctx, split, mid_range..ranges.end, right_edges, &mut s2);
                 right_finished.store(true, Ordering::Release);
                 swept
             },
@@ -377,6 +522,7 @@ fn sweep(
     Swept {
         max_disp2,
         head_done: left.head_done,
+        busy_ns: 0,
     }
 }
 
@@ -404,6 +550,7 @@ fn sweep_leaf(ctx: &SweepCtx, rows: Range<usize>, edges: Edges, slots: &mut Swee
         None => end,
     };
     let mut max_disp2 = 0.0f64;
+    let started = std::time::Instant::now();
     if let Some(edge) = edges.right {
         let nothing = tail_start..tail_start;
         max_disp2 = sweep_rows(ctx, tail_start..end, start, nothing, slots);
@@ -413,13 +560,17 @@ fn sweep_leaf(ctx: &SweepCtx, rows: Range<usize>, edges: Edges, slots: &mut Swee
     max_disp2 = max_disp2.max(sweep_rows(ctx, start..tail_start, start, middle, slots));
     let tail = tail_start.max(head_end)..end;
     max_disp2 = max_disp2.max(gather_slots(ctx, tail, start, slots));
+    let mut busy = started.elapsed();
     let head_done = edges.left.is_none_or(wait_for);
     if edges.left.is_some() && head_done {
+        let head_started = std::time::Instant::now();
         max_disp2 = max_disp2.max(gather_slots(ctx, start..head_end, start, slots));
+        busy += head_started.elapsed();
     }
     Swept {
         max_disp2,
         head_done,
+        busy_ns: busy.as_nanos() as u64,
     }
 }
 
@@ -462,28 +613,6 @@ fn wait_for_other(started: &AtomicBool, finished: &AtomicBool) {
 
 /// How long the left half of a join waits for the right half to start on another thread.
 const START_LIMIT: std::time::Duration = std::time::Duration::from_micros(50);
-
-/// The row that splits `rows` into `left` : `ranges − left` shares of work (a listed pair
-/// and a grain's gather count about the same), leaving every range at least two reaches.
-fn balanced_split(ctx: &SweepCtx, rows: &Range<usize>, left: usize, ranges: usize) -> usize {
-    let work = |i: usize| ctx.offsets[i] as usize + i;
-    let (w0, w1) = (work(rows.start), work(rows.end));
-    let target = w0 + (w1 - w0) * left / ranges;
-    // the first row whose work reaches the target (work is non-decreasing)
-    let (mut lo, mut hi) = (rows.start, rows.end);
-    while lo < hi {
-        let m = lo + (hi - lo) / 2;
-        if work(m) < target {
-            lo = m + 1;
-        } else {
-            hi = m;
-        }
-    }
-    let min_len = 2 * ctx.reach + 1;
-    let earliest = rows.start + min_len * left;
-    let latest = rows.end.saturating_sub(min_len * (ranges - left));
-    lo.clamp(earliest.min(latest), latest.max(earliest))
-}
 
 /// Gathers `grains` from their pair slots (slots from grain `row_base`); returns their
 /// largest squared displacement, m².
@@ -817,5 +946,48 @@ fn body_contact(
         face_normal,
         touching: true,
         face,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bounds(work: impl Fn(usize) -> usize, n: usize, min_len: usize, w: &[f64]) -> Vec<usize> {
+        let mut b = vec![0; w.len().max(1) + 1];
+        plan_bounds(work, n, min_len, w, &mut b);
+        b
+    }
+
+    /// Shares follow the weights: with one unit of work per row, weights 1 : 3 put the
+    /// boundary a quarter of the way; equal (empty) weights halve.
+    #[test]
+    fn boundaries_share_the_work_by_weight() {
+        assert_eq!(bounds(|i| i, 1000, 10, &[1.0, 3.0]), [0, 250, 1000]);
+        let mut even = vec![0; 3];
+        plan_bounds(|i| i, 1000, 10, &[], &mut even);
+        assert_eq!(even, [0, 500, 1000]);
+        // work concentrated in the first rows (10 units each up to 100, then 1)
+        let work = |i: usize| if i < 100 { 10 * i } else { 900 + i };
+        assert_eq!(bounds(work, 1000, 10, &[1.0, 1.0]), [0, 95, 1000]);
+        assert_eq!(
+            bounds(|i| 5 + i, 1000, 10, &[2.0, 1.0, 1.0]),
+            [0, 500, 750, 1000]
+        );
+    }
+
+    /// However skewed the speeds, every range keeps its minimum length.
+    #[test]
+    fn boundaries_keep_every_range_long_enough() {
+        assert_eq!(bounds(|i| i, 1000, 300, &[1.0, 1e6]), [0, 300, 1000]);
+        assert_eq!(bounds(|i| i, 1000, 300, &[1e6, 1.0]), [0, 700, 1000]);
+        assert_eq!(
+            bounds(|i| i, 1000, 300, &[1e6, 1.0, 1.0]),
+            [0, 400, 700, 1000]
+        );
+        assert_eq!(
+            bounds(|i| i, 1000, 300, &[1.0, 1.0, 1e6]),
+            [0, 300, 600, 1000]
+        );
     }
 }

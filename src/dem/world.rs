@@ -18,7 +18,9 @@ use super::contact::ContactLaw;
 use super::grains::Grains;
 use super::intruder::{Face, Intruder};
 use super::neighbors::{rebuild, BodyList, BodyOut, PairList, Wall, INTRUDER};
-use super::sweep::{force_sweep, half_kick, PairOutSlots, SharedState, SweepCtx, SweepSlots};
+use super::sweep::{
+    force_sweep, half_kick, PairOutSlots, SharedState, Split, SweepCtx, SweepSlots,
+};
 use super::vec3::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -76,6 +78,9 @@ pub struct World {
     ref_intruder_z: f64,
     /// The intruder load of the last force pass.
     pub load: IntruderLoad,
+    /// Where the parallel force pass splits the grains (learned from the threads' speeds).
+    #[serde(skip)]
+    split: Split,
 }
 
 impl World {
@@ -103,6 +108,7 @@ impl World {
             ref_pos: Vec::new(),
             ref_intruder_z: 0.0,
             load: IntruderLoad::default(),
+            split: Split::default(),
         };
         w.rebuild_lists();
         w.force_pass(None, None);
@@ -138,6 +144,13 @@ impl World {
     /// partners lie, the window the force sweep keeps in cache (grains).
     pub fn list_reach(&self) -> usize {
         self.pairs.reach
+    }
+
+    /// Grains per parallel range in the last force pass (one entry on one thread; the split
+    /// follows the threads' measured speeds).
+    pub fn range_sizes(&self) -> Vec<usize> {
+        let b = self.split.bounds();
+        b.windows(2).map(|w| w[1] - w[0]).collect()
     }
 
     /// Number of closed grain–grain contacts in the last force pass.
@@ -341,7 +354,7 @@ impl World {
             body_out: &mut self.bodies.out,
             body_history: &mut self.bodies.history,
         };
-        let max_disp2 = force_sweep(&ctx, n, slots);
+        let max_disp2 = force_sweep(&ctx, n, slots, &mut self.split);
         self.load = intruder_load(&self.bodies);
         max_disp2
     }
@@ -431,24 +444,45 @@ mod tests {
             "{n} grains, reach {}: too few ranges to test",
             start.pairs.reach
         );
-        let run = |threads: usize| {
+        let run = |threads: usize, shares: Option<Vec<f64>>| {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
                 .expect("a pool");
             let mut w = start.clone();
+            if let Some(shares) = shares {
+                w.split = Split::pinned(shares);
+            }
             pool.install(|| w.run(300));
             w
         };
-        let one = run(1);
+        let one = run(1, None);
         assert!(one.rebuilds > start.rebuilds, "the stirred bed rebuilds");
         for threads in [2, 3, 4, 7] {
-            let other = run(threads);
+            let other = run(threads, None);
             assert_eq!(other.grains, one.grains, "{threads} threads");
             assert_eq!(
                 other.springs_by_id(),
                 one.springs_by_id(),
                 "{threads} threads"
+            );
+        }
+        // boundaries far from the even split (as slow threads get them)
+        for shares in [vec![1.0, 4.0], vec![5.0, 1.0], vec![1.0, 3.0, 0.5]] {
+            let threads = shares.len();
+            assert_eq!(parallel_ranges(n, start.pairs.reach, threads), threads);
+            let other = run(threads, Some(shares.clone()));
+            let first = other.split.bounds()[1] as f64;
+            let even = n as f64 / threads as f64;
+            assert!(
+                (first - even).abs() > 0.2 * even,
+                "shares {shares:?}: first boundary {first} near the even {even}"
+            );
+            assert_eq!(other.grains, one.grains, "shares {shares:?}");
+            assert_eq!(
+                other.springs_by_id(),
+                one.springs_by_id(),
+                "shares {shares:?}"
             );
         }
     }
