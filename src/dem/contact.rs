@@ -119,6 +119,18 @@ pub struct ContactPhysics {
     pub f_n_elastic: f64,
 }
 
+/// Equivalent radius R* = R_i R_j / (R_i + R_j) of two spheres of radii `ri`, `rj`, m.
+#[inline(always)]
+pub fn equivalent_radius(ri: f64, rj: f64) -> f64 {
+    ri * rj / (ri + rj)
+}
+
+/// Equivalent mass m* = m_i m_j / (m_i + m_j) of two grains of masses `mi`, `mj`, kg.
+#[inline(always)]
+pub fn equivalent_mass(mi: f64, mj: f64) -> f64 {
+    mi * mj / (mi + mj)
+}
+
 /// Physics of a contact with effective radius `r_eff` (m), effective mass `m_eff` (kg) and
 /// overlap `overlap` (m).
 #[inline(always)]

@@ -8,10 +8,11 @@
 //! [`relative_velocity_pair`](super::contact::relative_velocity_pair) and
 //! [`hertz_mindlin`](super::contact::hertz_mindlin) give (a test below checks it). Two changes
 //! of form, none of value: the sliding branch becomes a select (both sides are computed), and
-//! the inputs arrive pre-subtracted:
+//! the inputs arrive pre-subtracted, and R*, m* precomputed per listed pair (at each rebuild):
 //!
 //! ```text
 //!   d = x_i − x_j,  R_sum = R_i + R_j,  Δv = v_i − v_j,  w = ω_i R_i + ω_j R_j
+//!   R* = R_i R_j / (R_i + R_j),  m* = m_i m_j / (m_i + m_j)
 //!   r = |d|,  n = d / r,  δ = R_sum − r
 //!   v_rel = Δv − w × n
 //! ```
@@ -35,9 +36,9 @@ pub struct Batch {
     /// Radii R_i, R_j, m.
     pub ri: [f64; LANES],
     pub rj: [f64; LANES],
-    /// Masses m_i, m_j, kg.
-    pub mi: [f64; LANES],
-    pub mj: [f64; LANES],
+    /// Equivalent radius R* (m) and mass m* (kg) of the pair.
+    pub r_eff: [f64; LANES],
+    pub m_eff: [f64; LANES],
     /// Δv = v_i − v_j, m/s.
     pub vx: [f64; LANES],
     pub vy: [f64; LANES],
@@ -58,6 +59,24 @@ pub struct Batch {
     pub cx: [f64; LANES],
     pub cy: [f64; LANES],
     pub cz: [f64; LANES],
+    /// Scratch for the lanes that slide (see [`pair_law_lanes`]).
+    slide: SlideScratch,
+}
+
+/// What a lane keeps for its sliding fix-up: the normal n, F_n (N), the trial tangential
+/// force −S_t ξ (N) and its squared norm (N²), the Coulomb limit μ|F_n| (N), S_t (N/m).
+#[derive(Clone, Debug)]
+struct SlideScratch {
+    nx: [f64; LANES],
+    ny: [f64; LANES],
+    nz: [f64; LANES],
+    f_n: [f64; LANES],
+    px: [f64; LANES],
+    py: [f64; LANES],
+    pz: [f64; LANES],
+    p2: [f64; LANES],
+    limit: [f64; LANES],
+    s_t: [f64; LANES],
 }
 
 impl Default for Batch {
@@ -69,8 +88,8 @@ impl Default for Batch {
             dz: z,
             ri: z,
             rj: z,
-            mi: z,
-            mj: z,
+            r_eff: z,
+            m_eff: z,
             vx: z,
             vy: z,
             vz: z,
@@ -86,6 +105,18 @@ impl Default for Batch {
             cx: z,
             cy: z,
             cz: z,
+            slide: SlideScratch {
+                nx: z,
+                ny: z,
+                nz: z,
+                f_n: z,
+                px: z,
+                py: z,
+                pz: z,
+                p2: z,
+                limit: z,
+                s_t: z,
+            },
         }
     }
 }
@@ -115,6 +146,7 @@ pub fn pair_law_lanes(law: &ContactLaw, dt: f64, b: &mut Batch, n: usize) {
     let n = n.min(LANES);
     let two_e = 2.0 * law.e_star;
     let eight_g = 8.0 * law.g_star;
+    let mut sliding = 0usize;
     for k in 0..n {
         // geometry
         let (dx, dy, dz) = (b.dx[k], b.dy[k], b.dz[k]);
@@ -125,8 +157,7 @@ pub fn pair_law_lanes(law: &ContactLaw, dt: f64, b: &mut Batch, n: usize) {
         let (nx, ny, nz) = (dx * inv, dy * inv, dz * inv);
         let overlap = (ri + rj) - r;
         // physics
-        let r_eff = ri * rj / (ri + rj);
-        let m_eff = b.mi[k] * b.mj[k] / (b.mi[k] + b.mj[k]);
+        let (r_eff, m_eff) = (b.r_eff[k], b.m_eff[k]);
         let sqrt_rd = (r_eff * overlap).sqrt();
         let s_n = two_e * sqrt_rd;
         let s_t = eight_g * sqrt_rd;
@@ -148,37 +179,62 @@ pub fn pair_law_lanes(law: &ContactLaw, dt: f64, b: &mut Batch, n: usize) {
         let (px, py, pz) = (sx * -s_t, sy * -s_t, sz * -s_t);
         let p2 = px * px + py * py + pz * pz;
         let limit = law.friction * f_n.abs();
-        let slide = p2 > limit * limit;
-        let scale = limit / p2.sqrt();
-        let (lx, ly, lz) = (px * scale, py * scale, pz * scale);
-        let back = -1.0 / s_t;
-        let (ftx, fty, ftz) = if slide {
-            (lx, ly, lz)
-        } else {
-            (px - tx * gamma_t, py - ty * gamma_t, pz - tz * gamma_t)
-        };
-        let (hx, hy, hz) = if slide {
-            (lx * back, ly * back, lz * back)
-        } else {
-            (sx, sy, sz)
-        };
-        b.hx[k] = hx;
-        b.hy[k] = hy;
-        b.hz[k] = hz;
+        // sticking, the common case (0.3% of the lanes slide in a settled bed); the sliding
+        // lanes are redone below, so the divisions of the Coulomb branch run only for them
+        let (ftx, fty, ftz) = (px - tx * gamma_t, py - ty * gamma_t, pz - tz * gamma_t);
+        b.hx[k] = sx;
+        b.hy[k] = sy;
+        b.hz[k] = sz;
         b.fx[k] = nx * f_n + ftx;
         b.fy[k] = ny * f_n + fty;
         b.fz[k] = nz * f_n + ftz;
         b.cx[k] = ny * ftz - nz * fty;
         b.cy[k] = nz * ftx - nx * ftz;
         b.cz[k] = nx * fty - ny * ftx;
+        let keep = &mut b.slide;
+        (keep.nx[k], keep.ny[k], keep.nz[k]) = (nx, ny, nz);
+        (keep.px[k], keep.py[k], keep.pz[k]) = (px, py, pz);
+        (keep.f_n[k], keep.p2[k], keep.limit[k], keep.s_t[k]) = (f_n, p2, limit, s_t);
+        sliding += (p2 > limit * limit) as usize;
     }
+    if sliding > 0 {
+        for k in 0..n {
+            let keep = &b.slide;
+            if keep.p2[k] > keep.limit[k] * keep.limit[k] {
+                slide_lane(b, k);
+            }
+        }
+    }
+}
+
+/// A lane beyond the Coulomb limit: F_t = −μ|F_n| ξ/|ξ| (the trial force scaled back to the
+/// limit), ξ ← −F_t/S_t; the force and n × F_t again.
+#[inline(never)]
+fn slide_lane(b: &mut Batch, k: usize) {
+    let keep = &b.slide;
+    let (nx, ny, nz) = (keep.nx[k], keep.ny[k], keep.nz[k]);
+    let (px, py, pz) = (keep.px[k], keep.py[k], keep.pz[k]);
+    let scale = keep.limit[k] / keep.p2[k].sqrt();
+    let (ftx, fty, ftz) = (px * scale, py * scale, pz * scale);
+    let back = -1.0 / keep.s_t[k];
+    let f_n = keep.f_n[k];
+    b.hx[k] = ftx * back;
+    b.hy[k] = fty * back;
+    b.hz[k] = ftz * back;
+    b.fx[k] = nx * f_n + ftx;
+    b.fy[k] = ny * f_n + fty;
+    b.fz[k] = nz * f_n + ftz;
+    b.cx[k] = ny * ftz - nz * fty;
+    b.cy[k] = nz * ftx - nx * ftz;
+    b.cz[k] = nx * fty - ny * ftx;
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::dem::contact::{
-        beta_liggghts, contact_physics, hertz_mindlin, relative_velocity_pair, sphere_sphere,
+        beta_liggghts, contact_physics, equivalent_mass, equivalent_radius, hertz_mindlin,
+        relative_velocity_pair, sphere_sphere,
     };
     use crate::dem::vec3::Vec3;
 
@@ -229,8 +285,8 @@ mod tests {
             batch.dz[k] = d.z;
             batch.ri[k] = ri;
             batch.rj[k] = rj;
-            batch.mi[k] = mi;
-            batch.mj[k] = mj;
+            batch.r_eff[k] = equivalent_radius(ri, rj);
+            batch.m_eff[k] = equivalent_mass(mi, mj);
             let dv = vi - vj;
             let w = wi * ri + wj * rj;
             batch.vx[k] = dv.x;
@@ -246,8 +302,8 @@ mod tests {
             let touch = sphere_sphere(xi, xj, ri, rj).expect("overlapping");
             let phys = contact_physics(
                 &law,
-                ri * rj / (ri + rj),
-                mi * mj / (mi + mj),
+                equivalent_radius(ri, rj),
+                equivalent_mass(mi, mj),
                 touch.overlap,
             );
             let v_rel = relative_velocity_pair(vi, vj, wi, wj, ri, rj, touch.normal);

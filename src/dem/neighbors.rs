@@ -16,6 +16,7 @@
 //! The history ξ of pair (i, j) is i's spring against j; seen from j it is −ξ. A contact's
 //! history survives a rebuild when the pair is listed again, whatever the new indices.
 
+use super::contact::{equivalent_mass, equivalent_radius};
 use super::grains::Grains;
 use super::intruder::{Face, Intruder};
 use super::vec3::Vec3;
@@ -33,6 +34,16 @@ pub struct Wall {
 
 /// Body index of the intruder in [`BodyList::body`]; walls are 0, 1, 2, …
 pub const INTRUDER: u8 = u8::MAX;
+
+/// A listed pair's constants (derived from the two grains at each rebuild, so that the force
+/// pass has no division for them).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PairEquivalents {
+    /// R* = R_i R_j / (R_i + R_j), m.
+    pub radius: f64,
+    /// m* = m_i m_j / (m_i + m_j), kg.
+    pub mass: f64,
+}
 
 /// What one grain–grain contact gave in the last force pass (force on the lower index).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -114,13 +125,17 @@ pub struct PairList {
     /// The largest j − i of a listed pair (i, j) (derived).
     #[serde(skip)]
     pub reach: usize,
+    /// Each pair's equivalent radius and mass (derived).
+    #[serde(skip)]
+    pub equivalents: Vec<PairEquivalents>,
 }
 
 impl PairList {
-    /// Derives everything not stored with the state (the reverse index and the force-pass
-    /// scratch) from the list and its springs, for `n` grains: after a rebuild and after a
-    /// load.
-    pub fn derive_scratch(&mut self, n: usize) {
+    /// Derives everything not stored with the state (the reverse index, the pairs'
+    /// equivalent radii and masses, the force-pass scratch) from the list, its springs and
+    /// the grains' radii (m) and masses (kg): after a rebuild and after a load.
+    pub fn derive_scratch(&mut self, radius: &[f64], mass: &[f64]) {
+        let n = radius.len();
         let (rev_offsets, rev_slot) = reverse_index(&self.partner, n);
         self.rev_offsets = rev_offsets;
         self.rev_slot = rev_slot;
@@ -137,6 +152,17 @@ impl PairList {
             })
             .max()
             .unwrap_or(0);
+        self.equivalents = Vec::with_capacity(self.partner.len());
+        for i in 0..n.min(self.offsets.len().saturating_sub(1)) {
+            let row = self.offsets[i] as usize..self.offsets[i + 1] as usize;
+            for &j in &self.partner[row] {
+                let j = j as usize;
+                self.equivalents.push(PairEquivalents {
+                    radius: equivalent_radius(radius[i], radius[j]),
+                    mass: equivalent_mass(mass[i], mass[j]),
+                });
+            }
+        }
     }
 
     /// History of pair (a, b), a < b, if listed.
@@ -487,7 +513,7 @@ pub fn rebuild(
         history,
         ..Default::default()
     };
-    pairs.derive_scratch(n);
+    pairs.derive_scratch(&grains.radius, &grains.mass);
     *bodies = BodyList {
         out: vec![BodyOut::default(); body.len()],
         offsets: body_offsets,

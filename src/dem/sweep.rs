@@ -30,7 +30,7 @@
 use super::contact::{contact_physics, hertz_mindlin, relative_velocity_body, sphere_plane};
 use super::intruder::Intruder;
 use super::lanes::{pair_law, Batch, LANES};
-use super::neighbors::{BodyOut, PairOut, Wall, INTRUDER};
+use super::neighbors::{BodyOut, PairEquivalents, PairOut, Wall, INTRUDER};
 use super::vec3::Vec3;
 use super::world::Laws;
 use std::marker::PhantomData;
@@ -51,6 +51,8 @@ pub struct SweepCtx<'a> {
     pub rev_slot: &'a [u32],
     /// The largest j − i of a listed pair (i, j).
     pub reach: usize,
+    /// Each listed pair's equivalent radius and mass.
+    pub equivalents: &'a [PairEquivalents],
     /// The per-pair results, in reverse order, of contacts whose upper grain is among a
     /// range's first or last `reach` grains (summed out of the one-pass order).
     pub out: PairOutSlots<'a>,
@@ -780,7 +782,8 @@ fn pair_batch(
         let dv = vi - vj;
         let w = wi * ri + wj * rj;
         let h = slots.history[slot];
-        (b.mi[k], b.mj[k]) = (ctx.mass[i], ctx.mass[j]);
+        let eq = ctx.equivalents[pair_base + slot];
+        (b.r_eff[k], b.m_eff[k]) = (eq.radius, eq.mass);
         (b.vx[k], b.vy[k], b.vz[k]) = (dv.x, dv.y, dv.z);
         (b.wx[k], b.wy[k], b.wz[k]) = (w.x, w.y, w.z);
         (b.hx[k], b.hy[k], b.hz[k]) = (h.x, h.y, h.z);

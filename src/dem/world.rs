@@ -131,7 +131,8 @@ impl World {
 
     /// Re-creates the scratch buffers after deserialisation.
     pub fn restore_scratch(&mut self) {
-        self.pairs.derive_scratch(self.grains.len());
+        self.pairs
+            .derive_scratch(&self.grains.radius, &self.grains.mass);
         self.bodies.out = vec![BodyOut::default(); self.bodies.body.len()];
     }
 
@@ -176,8 +177,9 @@ impl World {
         // pos, vel, omega, force, torque, ref_pos, row sums (8 × 24); radius, masses,
         // inverses (4 × 8); id (4)
         let grain = n * (8 * 24 + 4 * 8 + 4);
-        // partner, history, out, touched, reverse slot; both row offsets; running sums
-        let pair = self.pairs.len() * (4 + 24 + 48 + 1 + 4) + 2 * 4 * (n + 1) + 2 * 24 * n;
+        // partner, history, out, touched, reverse slot, equivalents; both row offsets;
+        // running sums
+        let pair = self.pairs.len() * (4 + 24 + 48 + 1 + 4 + 16) + 2 * 4 * (n + 1) + 2 * 24 * n;
         let body =
             self.bodies.body.len() * (1 + 4 + 24 + std::mem::size_of::<BodyOut>()) + 4 * (n + 1);
         grain + pair + body
@@ -325,6 +327,7 @@ impl World {
             rev_offsets: &pairs.rev_offsets,
             rev_slot: &pairs.rev_slot,
             reach: pairs.reach,
+            equivalents: &pairs.equivalents,
             out: PairOutSlots::new(&mut pairs.out),
             state: SharedState::new(&mut g.pos, &mut g.vel, &mut g.omega),
             radius: &g.radius,
