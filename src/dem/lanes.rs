@@ -182,15 +182,7 @@ pub fn pair_law_lanes(law: &ContactLaw, dt: f64, b: &mut Batch, n: usize) {
         // sticking, the common case (0.3% of the lanes slide in a settled bed); the sliding
         // lanes are redone below, so the divisions of the Coulomb branch run only for them
         let (ftx, fty, ftz) = (px - tx * gamma_t, py - ty * gamma_t, pz - tz * gamma_t);
-        b.hx[k] = sx;
-        b.hy[k] = sy;
-        b.hz[k] = sz;
-        b.fx[k] = nx * f_n + ftx;
-        b.fy[k] = ny * f_n + fty;
-        b.fz[k] = nz * f_n + ftz;
-        b.cx[k] = ny * ftz - nz * fty;
-        b.cy[k] = nz * ftx - nx * ftz;
-        b.cz[k] = nx * fty - ny * ftx;
+        write_lane(b, k, (nx, ny, nz), f_n, (ftx, fty, ftz), (sx, sy, sz));
         let keep = &mut b.slide;
         (keep.nx[k], keep.ny[k], keep.nz[k]) = (nx, ny, nz);
         (keep.px[k], keep.py[k], keep.pz[k]) = (px, py, pz);
@@ -217,10 +209,24 @@ fn slide_lane(b: &mut Batch, k: usize) {
     let scale = keep.limit[k] / keep.p2[k].sqrt();
     let (ftx, fty, ftz) = (px * scale, py * scale, pz * scale);
     let back = -1.0 / keep.s_t[k];
-    let f_n = keep.f_n[k];
-    b.hx[k] = ftx * back;
-    b.hy[k] = fty * back;
-    b.hz[k] = ftz * back;
+    let spring = (ftx * back, fty * back, ftz * back);
+    write_lane(b, k, (nx, ny, nz), keep.f_n[k], (ftx, fty, ftz), spring);
+}
+
+/// Lane `k`'s results from the normal `n`, F_n (N), F_t (N) and the new spring ξ (m): the
+/// force F_n n + F_t, n × F_t and ξ.
+#[inline(always)]
+fn write_lane(
+    b: &mut Batch,
+    k: usize,
+    (nx, ny, nz): (f64, f64, f64),
+    f_n: f64,
+    (ftx, fty, ftz): (f64, f64, f64),
+    (sx, sy, sz): (f64, f64, f64),
+) {
+    b.hx[k] = sx;
+    b.hy[k] = sy;
+    b.hz[k] = sz;
     b.fx[k] = nx * f_n + ftx;
     b.fy[k] = ny * f_n + fty;
     b.fz[k] = nz * f_n + ftz;
