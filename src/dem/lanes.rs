@@ -23,8 +23,9 @@
 
 use super::contact::ContactLaw;
 
-/// Contacts per batch.
-pub const LANES: usize = 64;
+/// Contacts per batch (32 measured 3% faster than 64 on the bench bed: the law of one batch
+/// overlaps more with the memory work around it).
+pub const LANES: usize = 32;
 
 /// A batch of closed grain–grain contacts, one lane per contact (SI units: m, kg, m/s).
 #[derive(Clone, Debug)]

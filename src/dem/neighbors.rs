@@ -134,8 +134,15 @@ impl PairList {
     /// Derives everything not stored with the state (the reverse index, the pairs'
     /// equivalent radii and masses, the force-pass scratch) from the list, its springs and
     /// the grains' radii (m) and masses (kg): after a rebuild and after a load.
+    ///
+    /// Panics if a partner is not one of the `n` grains (the force pass indexes the grains
+    /// by the partners unchecked).
     pub fn derive_scratch(&mut self, radius: &[f64], mass: &[f64]) {
         let n = radius.len();
+        assert!(
+            self.partner.iter().all(|&j| (j as usize) < n),
+            "a listed partner is not one of the {n} grains"
+        );
         let (rev_offsets, rev_slot) = reverse_index(&self.partner, n);
         self.rev_offsets = rev_offsets;
         self.rev_slot = rev_slot;

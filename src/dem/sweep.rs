@@ -5,7 +5,7 @@
 //!
 //! ```text
 //!   for i = 0, 1, … (grains in cell order):
-//!     row i:    every listed pair (i, j), j > i: detect, law (in lanes, 64 at a time),
+//!     row i:    every listed pair (i, j), j > i: detect, law (in lanes, 32 at a time),
 //!               F_ij onto i's row sum and −F_ij onto j's running sum
 //!     gather k: once the rows up to k are done (no later row lists k):
 //!               F_k = running sum + row sum + body contacts, then kick (and drift) k
@@ -189,10 +189,11 @@ impl<'a> SharedState<'a> {
     /// Position of grain `i`, m.
     ///
     /// # Safety
-    /// No other task writes grain `i` now (see the type).
+    /// `i` is a grain (< n; not checked here: these reads are the sweep's innermost loop)
+    /// and no other task writes grain `i` now (see the type).
     #[inline(always)]
     unsafe fn pos(self, i: usize) -> Vec3 {
-        assert!(i < self.len, "grain {i} out of {}", self.len);
+        debug_assert!(i < self.len, "grain {i} out of {}", self.len);
         unsafe { self.pos.add(i).read() }
     }
 
@@ -202,7 +203,7 @@ impl<'a> SharedState<'a> {
     /// As [`Self::pos`].
     #[inline(always)]
     unsafe fn motion(self, i: usize) -> (Vec3, Vec3) {
-        assert!(i < self.len, "grain {i} out of {}", self.len);
+        debug_assert!(i < self.len, "grain {i} out of {}", self.len);
         unsafe { (self.vel.add(i).read(), self.omega.add(i).read()) }
     }
 
@@ -212,7 +213,7 @@ impl<'a> SharedState<'a> {
     /// As [`Self::pos`].
     #[inline(always)]
     unsafe fn get(self, i: usize) -> (Vec3, Vec3, Vec3) {
-        assert!(i < self.len, "grain {i} out of {}", self.len);
+        debug_assert!(i < self.len, "grain {i} out of {}", self.len);
         unsafe {
             (
                 self.pos.add(i).read(),
@@ -225,10 +226,10 @@ impl<'a> SharedState<'a> {
     /// Sets grain `i`'s state.
     ///
     /// # Safety
-    /// No other task reads or writes grain `i` now (see the type).
+    /// `i` is a grain (< n) and no other task reads or writes grain `i` now (see the type).
     #[inline(always)]
     unsafe fn set(self, i: usize, pos: Vec3, vel: Vec3, omega: Vec3) {
-        assert!(i < self.len, "grain {i} out of {}", self.len);
+        debug_assert!(i < self.len, "grain {i} out of {}", self.len);
         unsafe {
             self.pos.add(i).write(pos);
             self.vel.add(i).write(vel);
@@ -262,21 +263,24 @@ impl<'a> PairOutSlots<'a> {
         }
     }
 
-    /// Writes slot `k`, which belongs to the calling task's pair.
+    /// Writes slot `k`.
+    ///
+    /// # Safety
+    /// `k` is a slot (< the number of pairs; not checked here) of the calling task's pair.
     #[inline(always)]
-    fn write(self, k: usize, value: PairOut) {
-        assert!(k < self.len, "pair slot {k} out of {}", self.len);
-        // SAFETY: in bounds (checked), and slot k is this pair's alone (see the type).
+    unsafe fn write(self, k: usize, value: PairOut) {
+        debug_assert!(k < self.len, "pair slot {k} out of {}", self.len);
+        // SAFETY: in bounds, and slot k is this pair's alone (the caller's contract).
         unsafe { self.ptr.add(k).write(value) }
     }
 
     /// Reads slot `k`.
     ///
     /// # Safety
-    /// The task that writes slot `k` has joined the caller (see the type).
+    /// `k` is a slot, and the task that writes it has joined the caller (see the type).
     #[inline(always)]
     unsafe fn read(self, k: usize) -> PairOut {
-        assert!(k < self.len, "pair slot {k} out of {}", self.len);
+        debug_assert!(k < self.len, "pair slot {k} out of {}", self.len);
         unsafe { self.ptr.add(k).read() }
     }
 }
@@ -284,7 +288,27 @@ impl<'a> PairOutSlots<'a> {
 /// Runs the force pass over all `n` grains, split as `split` plans it (and measuring the
 /// ranges for the next plan); returns the largest squared displacement since the last
 /// rebuild after the fused drift (0 without one), m².
-pub fn force_sweep(ctx: &SweepCtx, n: usize, mut slots: SweepSlots, split: &mut Split) -> f64 {
+///
+/// # Safety
+/// The lists are whole, as [`PairList::derive_scratch`](super::neighbors::PairList::derive_scratch)
+/// leaves them: every partner is a grain (< n), `rev_slot` is a permutation of the pairs and
+/// `rev_offsets` its runs per grain. The sweep indexes the state and the result slots by them
+/// without a bounds check (the lengths are checked here).
+pub unsafe fn force_sweep(
+    ctx: &SweepCtx,
+    n: usize,
+    mut slots: SweepSlots,
+    split: &mut Split,
+) -> f64 {
+    let pairs = ctx.partner.len();
+    assert!(
+        ctx.state.len == n
+            && ctx.offsets.len() == n + 1
+            && ctx.rev_offsets.len() == n + 1
+            && ctx.rev_slot.len() == pairs
+            && ctx.out.len == pairs,
+        "the sweep's lists do not match {n} grains and {pairs} pairs"
+    );
     let ranges = parallel_ranges(n, ctx.reach, rayon::current_num_threads());
     split.plan(ctx, n, ranges);
     let edges = Edges {
@@ -708,7 +732,8 @@ fn sweep_rows(
             let just_opened = slots.touched[slot] as u8 > touching as u8;
             if just_opened {
                 slots.history[slot] = Vec3::ZERO;
-                ctx.out.write(ctx.rev_slot[p] as usize, PairOut::OPEN);
+                // SAFETY: rev_slot[p] is pair p's slot, and p is in this task's rows.
+                unsafe { ctx.out.write(ctx.rev_slot[p] as usize, PairOut::OPEN) };
             }
             slots.touched[slot] = touching;
             // written for every pair, kept for the closed ones (n_closed < LANES here)
@@ -801,8 +826,11 @@ fn pair_batch(
             slots.run_force[j - row_base] -= force;
             slots.run_cross[j - row_base] += cross;
         } else {
-            ctx.out
-                .write(ctx.rev_slot[p] as usize, PairOut { force, cross });
+            // SAFETY: rev_slot[p] is pair p's slot, and p is in this task's rows.
+            unsafe {
+                ctx.out
+                    .write(ctx.rev_slot[p] as usize, PairOut { force, cross })
+            };
         }
         slots.row_force[row] += force;
         slots.row_cross[row] += cross;

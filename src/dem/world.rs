@@ -357,7 +357,8 @@ impl World {
             body_out: &mut self.bodies.out,
             body_history: &mut self.bodies.history,
         };
-        let max_disp2 = force_sweep(&ctx, n, slots, &mut self.split);
+        // SAFETY: the lists are as `rebuild` or `restore_scratch` derived them.
+        let max_disp2 = unsafe { force_sweep(&ctx, n, slots, &mut self.split) };
         self.load = intruder_load(&self.bodies);
         max_disp2
     }
