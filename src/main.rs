@@ -691,8 +691,10 @@ fn cmd_bench(threads: usize, steps: u64, grains: Option<usize>, cache: &BedCache
         world.dt
     );
     println!(
-        "wall_s={wall:.3} listed_pairs={} list_reach={} rebuilds={} state_bytes_per_grain={:.0}",
+        "wall_s={wall:.3} listed_pairs={} closed_pairs={} list_reach={} rebuilds={} \
+         state_bytes_per_grain={:.0}",
         world.listed_pairs(),
+        world.closed_pair_contacts(),
         world.list_reach(),
         world.rebuilds - rebuilds_before,
         world.heap_bytes() as f64 / n as f64
