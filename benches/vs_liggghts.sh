@@ -2,6 +2,7 @@
 # demsweep bench against LIGGGHTS 3.8 on the same bed, alternating the two (A B A B …) and
 # quoting medians, as issue 6 asks.
 # usage: benches/vs_liggghts.sh [threads=1] [rounds=3] [steps=20000]
+# DEMSWEEP_ARGS adds options to `demsweep bench` (e.g. "--skin 0.001", LIGGGHTS' skin).
 # Needs the release binary (cargo build --release) and the peer script next to the project
 # (../shared/peers/liggghts/run_bench.sh, or set LIGGGHTS_BENCH).
 set -euo pipefail
@@ -12,7 +13,8 @@ peer=${LIGGGHTS_BENCH:-$root/../shared/peers/liggghts/run_bench.sh}
 median() { sort -n | awk '{a[NR]=$1} END {print (NR % 2) ? a[(NR+1)/2] : (a[NR/2] + a[NR/2+1]) / 2}'; }
 ours=(); theirs=()
 for r in $(seq "$rounds"); do
-  a=$("$demsweep" bench --threads "$threads" --steps "$steps" | sed -n 's/^particle_steps_per_s=//p')
+  # shellcheck disable=SC2086
+  a=$("$demsweep" bench --threads "$threads" --steps "$steps" ${DEMSWEEP_ARGS:-} | sed -n 's/^particle_steps_per_s=//p')
   b=$(bash "$peer" "$steps" "$threads" | sed -n 's/^liggghts_particle_steps_per_s=//p')
   echo "round $r: demsweep $a  liggghts $b  (load $(cut -d' ' -f1 /proc/loadavg))"
   ours+=("$a"); theirs+=("$b")

@@ -84,6 +84,10 @@ enum Command {
         /// Grains: a larger box of the same kind (same fill height) for about this many.
         #[arg(long)]
         grains: Option<usize>,
+        /// Neighbour-list skin for the timed steps, m (default: the spec's, 0.0005; the
+        /// LIGGGHTS deck uses 0.001). The same settled bed, its lists rebuilt with this skin.
+        #[arg(long)]
+        skin: Option<f64>,
         #[command(flatten)]
         cache: CacheArgs,
     },
@@ -272,7 +276,21 @@ struct WorkerArgs {
     cache: CacheArgs,
 }
 
+/// Large buffers (the neighbour lists, rebuilt again and again while a bed settles) straight
+/// from mmap and back to the system when freed. glibc raises its mmap threshold to the size of
+/// each large buffer freed, after which a rebuild's new lists come from a heap that does not
+/// shrink: preparing the bench bed peaked at 24.0 MB with the default, 19.2 MB with this
+/// (running it from the cache: 16.5 MB).
+fn large_buffers_from_mmap() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets an allocator parameter; called first thing, before any thread.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 128 * 1024);
+    }
+}
+
 fn main() -> Result<()> {
+    large_buffers_from_mmap();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -307,8 +325,11 @@ fn main() -> Result<()> {
             threads,
             steps,
             grains,
+            skin,
             cache,
-        } => with_threads(threads, |n| cmd_bench(n, steps, grains, &cache.cache())),
+        } => with_threads(threads, |n| {
+            cmd_bench(n, steps, grains, skin, &cache.cache())
+        }),
         Command::Fit(args) => {
             let code = cmd_fit(args)?;
             if code != 0 {
@@ -674,10 +695,25 @@ fn bench_spec(grains: Option<usize>) -> Result<RunSpec> {
     })?)
 }
 
-fn cmd_bench(threads: usize, steps: u64, grains: Option<usize>, cache: &BedCache) -> Result<()> {
+fn cmd_bench(
+    threads: usize,
+    steps: u64,
+    grains: Option<usize>,
+    skin: Option<f64>,
+    cache: &BedCache,
+) -> Result<()> {
     let spec = bench_spec(grains)?;
+    // checked by the spec's rules (positive, at most bed.d_max) before any work
+    let timed = match skin {
+        Some(s) => spec.with_raw(|r| r.solver.skin = s)?,
+        None => spec.clone(),
+    };
     let (bed, _, _) = settled_bed(&spec, cache, false)?;
     let mut world = bed.world;
+    if world.skin != timed.solver.skin {
+        world.skin = timed.solver.skin;
+        world.rebuild_now();
+    }
     let n = world.grains.len();
     world.run(100.min(steps)); // warm-up
     let rebuilds_before = world.rebuilds;
@@ -687,8 +723,8 @@ fn cmd_bench(threads: usize, steps: u64, grains: Option<usize>, cache: &BedCache
     let rate = n as f64 * steps as f64 / wall;
     println!("solver={SOLVER_VERSION}");
     println!(
-        "grains={n} steps={steps} threads={threads} dt_s={:e}",
-        world.dt
+        "grains={n} steps={steps} threads={threads} dt_s={:e} skin_m={}",
+        world.dt, world.skin
     );
     println!(
         "wall_s={wall:.3} listed_pairs={} closed_pairs={} list_reach={} rebuilds={} \

@@ -47,6 +47,32 @@ fn bad_specs_exit_nonzero_naming_the_field_and_write_nothing() {
     }
 }
 
+/// A bench skin outside the spec's rules is refused before any bed is prepared or loaded.
+#[test]
+fn bench_refuses_a_bad_skin_naming_the_field() {
+    let cache = common::temp_dir("cli", "bench-skin");
+    for (skin, rule) in [("0.01", "at most bed.d_max"), ("0", "must be > 0")] {
+        let o = demsweep(&[
+            "bench",
+            &format!("--skin={skin}"),
+            "--bed-cache",
+            cache.to_str().unwrap(),
+        ]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "skin {skin}: should fail");
+        assert!(
+            stderr.contains("solver.skin") && stderr.contains(rule),
+            "skin {skin}: {stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert_eq!(
+            std::fs::read_dir(&cache).map(|d| d.count()).unwrap_or(0),
+            0,
+            "skin {skin}: no bed may be built"
+        );
+    }
+}
+
 #[test]
 fn run_writes_curve_and_run_json() {
     let dir = common::temp_dir("cli", "run");
