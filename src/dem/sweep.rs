@@ -19,13 +19,14 @@
 //!
 //! Parallel: the grains are split into contiguous ranges, one per thread, each at least two
 //! reaches long, with shares of the work that follow the threads' measured speeds
-//! ([`Split`]: a slow core gets fewer grains). A range's last `reach` rows (its tail) list grains of the next range (its
-//! head), so each range first does its tail rows and raises a flag, then its other rows in
-//! one pass; its head and tail grains are summed from per-pair slots (`PairList::out`), the
-//! head once the previous range's flag is up. The threads wait for each other by spinning on
-//! flags (a few microseconds), not in a join that would put them to sleep. Every sum runs in
-//! the same order whatever the split (gravity, partners ascending, the own row, bodies), so
-//! the trajectory is the same to the bit on any number of threads.
+//! ([`Split`]: a slow core gets fewer grains). A range's last `reach` rows (its tail) list
+//! grains of the next range (its head), so each range first does its tail rows and raises a
+//! flag, then its other rows in one pass; its head and tail grains are summed from per-pair
+//! slots (`PairList::out`), the head once the previous range's flag is up. The threads wait
+//! for each other by spinning on flags (a few microseconds), not in a join that would put
+//! them to sleep. Every sum runs in the same order whatever the split (gravity, partners
+//! ascending, the own row, bodies), so the trajectory is the same to the bit on any number of
+//! threads and wherever the boundaries fall.
 
 use super::contact::{contact_physics, hertz_mindlin, relative_velocity_body, sphere_plane};
 use super::intruder::Intruder;
@@ -712,7 +713,8 @@ fn sweep_rows(
         if i > rows.start && zone.contains(&reached) {
             start_sum(slots, reached);
         }
-        // SAFETY: grain i and its partners are not gathered yet: no task writes them now.
+        // SAFETY: i is a row of this range and its partners are grains (`force_sweep`'s
+        // contract); none of them is gathered yet: no task writes them now.
         let xi = unsafe { ctx.state.pos(i) };
         let ri = ctx.radius[i];
         // the row's sums start here, before any batch holding its contacts is flushed
@@ -802,7 +804,8 @@ fn pair_batch(
         let i = row_base + closed.row[k] as usize;
         let j = ctx.partner[pair_base + slot] as usize;
         let (ri, rj) = (b.ri[k], b.rj[k]);
-        // SAFETY: neither grain is gathered before this batch is done (their rows are not).
+        // SAFETY: both are grains (a row of this range, a listed partner); neither is
+        // gathered before this batch is done (their rows are not).
         let ((vi, wi), (vj, wj)) = unsafe { (ctx.state.motion(i), ctx.state.motion(j)) };
         let dv = vi - vj;
         let w = wi * ri + wj * rj;
