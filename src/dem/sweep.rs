@@ -364,17 +364,16 @@ impl Split {
     /// speeds, every range at least two reaches long (see [`parallel_ranges`]).
     fn plan(&mut self, ctx: &SweepCtx, n: usize, ranges: usize) {
         if self.speed.len() != ranges {
-            if self.pinned {
-                // fixed shares for another number of ranges than the sweep can use here
-                self.pinned = false;
-            }
+            // (fixed shares for another number of ranges than the sweep can use here are
+            // dropped too)
+            self.pinned = false;
             self.speed = vec![0.0; ranges];
             self.busy_ns = (0..ranges).map(|_| AtomicU64::new(0)).collect();
             self.bounds = vec![0; ranges + 1];
         }
         let measured = self.speed.iter().all(|&s| s > 0.0);
         let weights: &[f64] = if measured { &self.speed } else { &[] };
-        let work = |i: usize| ctx.offsets[i] as usize + i;
+        let work = |i: usize| work_before(ctx.offsets, i);
         plan_bounds(work, n, 2 * ctx.reach + 1, weights, &mut self.bounds);
     }
 
@@ -383,7 +382,7 @@ impl Split {
         if self.pinned || self.speed.len() < 2 {
             return;
         }
-        let work = |i: usize| ctx.offsets[i] as usize + i;
+        let work = |i: usize| work_before(ctx.offsets, i);
         for r in 0..self.speed.len() {
             let busy = self.busy_ns[r].load(Ordering::Relaxed);
             if busy == 0 {
@@ -398,6 +397,12 @@ impl Split {
             };
         }
     }
+}
+
+/// The work units before row `i` (listed pairs plus grains: a pair's contact and a grain's
+/// gather cost about the same), from the list's row starts `offsets`.
+fn work_before(offsets: &[u32], i: usize) -> usize {
+    offsets[i] as usize + i
 }
 
 /// The split is scheduling, not state: two worlds that differ only in it are equal.
