@@ -5,14 +5,19 @@
 //! shortest form that reads back to the same bits:
 //!
 //! ```text
-//! depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n
+//! depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n,f_rim_z_n
 //! ```
+//!
+//! `f_rim_z_n` is the vertical force of the contacts on the bottom rim, already counted in
+//! `f_bottom_n` or `f_lateral_z_n` by the nearer-normal rule (docs/model.md, "Faces"): with
+//! it a user can move the rim to either face, e.g. to compare with a code that splits faces
+//! another way.
 
 use serde::{Deserialize, Serialize};
 
 /// The CSV header of a curve.
 pub const CSV_HEADER: &str =
-    "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n";
+    "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n,f_rim_z_n";
 
 /// One sample of a curve.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -22,18 +27,21 @@ pub struct CurveSample {
     pub depth_m: f64,
     /// Vertical force on the bottom face, N, positive up (resisting).
     pub f_bottom_n: f64,
-    /// Σ over lateral contacts of |normal component|, N.
+    /// Σ over lateral contacts of |component along the contact normal|, N.
     pub f_lat_normal_n: f64,
-    /// Σ over lateral contacts of |in-plane component|, N.
+    /// Σ over lateral contacts of |component across the contact normal| (friction), N.
     pub f_lat_tangential_n: f64,
     /// Vertical resultant on the side faces, N.
     pub f_lateral_z_n: f64,
     /// Vertical resultant on the whole intruder, N.
     pub f_total_z_n: f64,
+    /// Vertical resultant of the bottom-rim contacts (part of `f_bottom_n` or
+    /// `f_lateral_z_n`), N.
+    pub f_rim_z_n: f64,
 }
 
 impl CurveSample {
-    fn values(&self) -> [f64; 6] {
+    fn values(&self) -> [f64; 7] {
         [
             self.depth_m,
             self.f_bottom_n,
@@ -41,6 +49,7 @@ impl CurveSample {
             self.f_lat_tangential_n,
             self.f_lateral_z_n,
             self.f_total_z_n,
+            self.f_rim_z_n,
         ]
     }
 }
@@ -58,7 +67,7 @@ pub enum CurveError {
     Empty,
     #[error("wrong header: expected `{CSV_HEADER}`, found `{0}`")]
     Header(String),
-    #[error("line {line}: expected 6 comma-separated values, found {found}")]
+    #[error("line {line}: expected 7 comma-separated values, found {found}")]
     Columns { line: usize, found: usize },
     #[error("line {line}, column `{column}`: `{text}` is not a finite number")]
     Value {
@@ -68,13 +77,14 @@ pub enum CurveError {
     },
 }
 
-const COLUMNS: [&str; 6] = [
+const COLUMNS: [&str; 7] = [
     "depth_m",
     "f_bottom_n",
     "f_lat_normal_n",
     "f_lat_tangential_n",
     "f_lateral_z_n",
     "f_total_z_n",
+    "f_rim_z_n",
 ];
 
 impl Curve {
@@ -94,8 +104,8 @@ impl Curve {
         for sample in &self.samples {
             let v = sample.values();
             s.push_str(&format!(
-                "{},{},{},{},{},{}\n",
-                v[0], v[1], v[2], v[3], v[4], v[5]
+                "{},{},{},{},{},{},{}\n",
+                v[0], v[1], v[2], v[3], v[4], v[5], v[6]
             ));
         }
         s
@@ -114,14 +124,14 @@ impl Curve {
         let mut samples = Vec::new();
         for (k, line) in lines {
             let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-            if fields.len() != 6 {
+            if fields.len() != 7 {
                 return Err(CurveError::Columns {
                     line: k + 1,
                     found: fields.len(),
                 });
             }
-            let mut v = [0.0; 6];
-            for c in 0..6 {
+            let mut v = [0.0; 7];
+            for c in 0..7 {
                 v[c] = fields[c]
                     .parse::<f64>()
                     .ok()
@@ -139,6 +149,7 @@ impl Curve {
                 f_lat_tangential_n: v[3],
                 f_lateral_z_n: v[4],
                 f_total_z_n: v[5],
+                f_rim_z_n: v[6],
             });
         }
         Ok(Curve { samples })
@@ -159,6 +170,7 @@ mod tests {
                 f_lat_tangential_n: -0.0,
                 f_lateral_z_n: 123456.789,
                 f_total_z_n: f64::MIN_POSITIVE,
+                f_rim_z_n: 2.5,
             }],
         };
         let back = Curve::from_csv(&c.to_csv()).unwrap();
@@ -172,7 +184,7 @@ mod tests {
             Curve::from_csv("a,b\n"),
             Err(CurveError::Header(_))
         ));
-        let nan = format!("{CSV_HEADER}\n0.1,NaN,0,0,0,0\n");
+        let nan = format!("{CSV_HEADER}\n0.1,NaN,0,0,0,0,0\n");
         assert!(matches!(
             Curve::from_csv(&nan),
             Err(CurveError::Value {

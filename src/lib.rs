@@ -15,6 +15,7 @@ pub mod client;
 pub mod curve;
 pub mod dem;
 pub mod demo;
+pub mod export;
 pub mod report;
 pub mod runner;
 pub mod spec;

@@ -7,12 +7,14 @@ use demsweep::analysis::{
 };
 use demsweep::curve::Curve;
 use demsweep::dem::bed::{grain_count, Phase};
+use demsweep::dem::packing::Packing;
+use demsweep::dem::vec3::Vec3;
 use demsweep::dem::SOLVER_VERSION;
 use demsweep::report::plots::{plot_curve_fit, plot_k_mu, plot_lateral};
 use demsweep::report::vtk::VtkSeries;
 use demsweep::runner::{
-    default_bed_cache, read_run_dir, run_penetration, write_run_dir, BedCache, BedSource, Control,
-    RunOptions, RunRecord,
+    default_bed_cache, read_run_dir, run_penetration, write_atomic, write_run_dir, BedCache,
+    BedSource, Control, RunOptions, RunRecord,
 };
 use demsweep::spec::RunSpec;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -153,6 +155,45 @@ enum Command {
     Table {
         #[command(subcommand)]
         command: TableCommand,
+    },
+    /// Write a settled bed as a packing, or a spec's experiment as LIGGGHTS decks.
+    Export {
+        #[command(subcommand)]
+        command: ExportCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ExportCommand {
+    /// The settled bed of a spec (a TOML spec or a run folder; from the bed cache, else
+    /// settled now) as OUT/packing.csv (x_m,y_m,z_m,radius_m) and OUT/packing.dump (LIGGGHTS
+    /// `dump custom` id type x y z radius): the input of `bed.packing`.
+    Bed {
+        /// The run spec (TOML) or a run folder.
+        spec: PathBuf,
+        /// Output folder.
+        out: PathBuf,
+        #[command(flatten)]
+        cache: CacheArgs,
+    },
+    /// LIGGGHTS 3.8 decks for the spec's experiment (settle, penetrate, the intruder's faces
+    /// as STL meshes, run.sh, and a post-processing script that writes curve.csv): rerun any
+    /// demsweep point in the other code.
+    Liggghts {
+        /// The run spec (TOML) or a run folder.
+        spec: PathBuf,
+        /// Output folder.
+        out: PathBuf,
+        /// Also write demsweep's settled bed of the spec (packing.data, in.settle_packing):
+        /// run.sh then starts LIGGGHTS from demsweep's packing instead of pouring its own.
+        #[arg(long)]
+        with_bed: bool,
+        /// Grains for LIGGGHTS to pour (default: as many as demsweep's settled bed of the
+        /// spec has when it is in the cache, else demsweep's first estimate).
+        #[arg(long)]
+        grains: Option<usize>,
+        #[command(flatten)]
+        cache: CacheArgs,
     },
 }
 
@@ -364,6 +405,90 @@ fn main() -> Result<()> {
             command: TokenCommand::Create { db, role },
         } => cmd_token_create(&db, &role),
         Command::Table { command } => cmd_table(command),
+        Command::Export { command } => cmd_export(command),
+    }
+}
+
+fn cmd_export(command: ExportCommand) -> Result<()> {
+    match command {
+        ExportCommand::Bed { spec, out, cache } => {
+            let spec = read_spec(&spec)?;
+            let (bed, _, _) = settled_bed(&spec, &cache.cache(), false)?;
+            let packing = Packing::of_grains(&bed.world.grains);
+            let b = &spec.bed;
+            let lo = Vec3::new(-0.5 * b.width, -0.5 * b.length, 0.0);
+            let top = packing
+                .pos
+                .iter()
+                .zip(&packing.radius)
+                .map(|(p, r)| p.z + r)
+                .fold(b.height, f64::max);
+            let hi = Vec3::new(0.5 * b.width, 0.5 * b.length, top);
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            write_atomic(&out.join("packing.csv"), packing.to_csv().as_bytes())?;
+            write_atomic(
+                &out.join("packing.dump"),
+                packing.to_liggghts_dump(lo, hi).as_bytes(),
+            )?;
+            println!(
+                "{} grains (phi {:.3}, fill height {:.2} mm, at rest: {}) -> {}/packing.csv, packing.dump",
+                packing.len(),
+                bed.report.solid_fraction,
+                bed.report.fill_height_m * 1e3,
+                bed.report.at_rest,
+                out.display()
+            );
+            Ok(())
+        }
+        ExportCommand::Liggghts {
+            spec,
+            out,
+            with_bed,
+            grains,
+            cache,
+        } => {
+            let spec = read_spec(&spec)?;
+            let cache = cache.cache();
+            let bed = if with_bed {
+                Some(settled_bed(&spec, &cache, false)?.0)
+            } else {
+                cache.load_key(&demsweep::dem::bed::bed_key(&spec, None))
+            };
+            let grains = grains.or(bed.as_ref().map(|b| b.world.grains.len()));
+            let packing = bed
+                .as_ref()
+                .filter(|_| with_bed)
+                .map(|b| Packing::of_grains(&b.world.grains));
+            let files = demsweep::export::liggghts_decks(&spec, packing.as_ref(), grains);
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            for f in &files {
+                write_atomic(&out.join(&f.name), f.text.as_bytes())?;
+            }
+            #[cfg(unix)]
+            {
+                use std::os::unix::fs::PermissionsExt;
+                let run = out.join("run.sh");
+                std::fs::set_permissions(&run, std::fs::Permissions::from_mode(0o755))
+                    .with_context(|| format!("chmod {}", run.display()))?;
+            }
+            let names: Vec<&str> = files.iter().map(|f| f.name.as_str()).collect();
+            println!(
+                "LIGGGHTS decks ({} grains{}) -> {}: {}",
+                grains.unwrap_or_else(|| grain_count(&spec)),
+                if packing.is_some() {
+                    ", from demsweep's settled bed"
+                } else {
+                    ", poured by LIGGGHTS"
+                },
+                out.display(),
+                names.join(", ")
+            );
+            println!(
+                "run them: cd {} && ./run.sh   (RANKS=2 ./run.sh for 2 MPI ranks)",
+                out.display()
+            );
+            Ok(())
+        }
     }
 }
 
@@ -492,15 +617,30 @@ where
 }
 
 /// Reads a run spec: TOML, or JSON when the file name ends in `.json`.
+/// Reads a run spec (TOML, or JSON for `.json`; a folder means its `spec.json`). A relative
+/// `bed.packing` is taken relative to the spec file's folder.
 fn read_spec(path: &Path) -> Result<RunSpec> {
+    let path = if path.is_dir() {
+        path.join(demsweep::runner::SPEC_FILE)
+    } else {
+        path.to_path_buf()
+    };
     let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
     let spec = if path.extension().is_some_and(|e| e == "json") {
         RunSpec::from_json(&text)
     } else {
         RunSpec::from_toml(&text)
     };
-    spec.with_context(|| format!("invalid spec {}", path.display()))
+    let spec = spec.with_context(|| format!("invalid spec {}", path.display()))?;
+    let dir = path.parent().unwrap_or(Path::new(""));
+    match spec.raw().bed.packing.clone() {
+        Some(p) if Path::new(&p).is_relative() && !dir.as_os_str().is_empty() => {
+            let resolved = dir.join(&p).to_string_lossy().into_owned();
+            Ok(spec.with_raw(|r| r.bed.packing = Some(resolved))?)
+        }
+        _ => Ok(spec),
+    }
 }
 
 fn bar(len: u64, template: &str, quiet: bool) -> ProgressBar {
@@ -530,8 +670,8 @@ fn settled_bed(
     let n = grain_count(spec);
     let (bed, source) = cache.get_or_build(spec, |b| {
         let phase = match b.phase() {
-            Phase::Frictionless => "frictionless",
-            Phase::Frictional => "with friction",
+            Phase::Preparation => "settling",
+            Phase::Final => "with the spec's friction",
             Phase::Done => "done",
         };
         pb.set_message(format!(
@@ -545,13 +685,14 @@ fn settled_bed(
     let wall = t0.elapsed().as_secs_f64();
     match source {
         BedSource::Cache => {
-            tracing::info!(path = %cache.path(spec).display(), "bed from the cache")
+            tracing::info!(key = %bed.key, "bed from the cache")
         }
         BedSource::Built => tracing::info!(
             grains = bed.report.grains,
             steps = bed.report.settle_steps,
             solid_fraction = bed.report.solid_fraction,
-            surface_z_m = bed.report.surface_z_m,
+            fill_height_m = bed.report.fill_height_m,
+            wall_weight_share = bed.report.wall_weight_share,
             at_rest = bed.report.at_rest,
             wall_s = wall,
             "bed settled and cached"

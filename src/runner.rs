@@ -3,9 +3,10 @@
 
 use crate::analysis::{fit_curve, CurveFit, FitOptions, Normalisation};
 use crate::curve::{Curve, CurveError};
-use crate::dem::bed::{bed_key, Bed, BedBuilder, Phase};
+use crate::dem::bed::{bed_key, check_packing, Bed, BedBuilder, Phase};
+use crate::dem::packing::Packing;
 use crate::dem::penetration::{CheckpointError, Penetration, Progress, RunMetrics};
-use crate::spec::{RunSpec, SpecError};
+use crate::spec::{sha256_hex, Preparation, RunSpec, SpecError};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -25,6 +26,14 @@ pub enum RunError {
     },
     #[error("the run was stopped")]
     Stopped,
+    #[error("packing {path}: {message}")]
+    Packing { path: PathBuf, message: String },
+    #[error("the bed is not at rest (E_kin/E_pot = {ke_over_pe:.2e}, largest grain displacement {displacement}): a bed must reach E_kin/E_pot < 1e-6{rule}, so nothing was penetrated")]
+    BedNotAtRest {
+        ke_over_pe: f64,
+        displacement: String,
+        rule: String,
+    },
     #[error("{path}: {source}")]
     Spec { path: PathBuf, source: SpecError },
     #[error("{path}: {source}")]
@@ -112,40 +121,88 @@ impl BedCache {
         BedCache { dir: dir.into() }
     }
 
-    pub fn path(&self, spec: &RunSpec) -> PathBuf {
-        self.dir.join(format!("{}.bed", bed_key(spec)))
+    /// The file of the bed with this key.
+    pub fn path_of(&self, key: &str) -> PathBuf {
+        self.dir.join(format!("{key}.bed"))
     }
 
-    /// The cached bed of `spec`, if there is a readable one.
-    pub fn load(&self, spec: &RunSpec) -> Option<Bed> {
-        let file = std::fs::File::open(self.path(spec)).ok()?;
+    /// The cached bed of this key, if there is a readable one.
+    pub fn load_key(&self, key: &str) -> Option<Bed> {
+        let file = std::fs::File::open(self.path_of(key)).ok()?;
         let bed = Bed::read_from(std::io::BufReader::new(file))?;
-        (bed.key == bed_key(spec)).then_some(bed)
+        (bed.key == key).then_some(bed)
     }
 
-    /// Stores a bed (a temporary file, then a rename: readers never see half a bed).
-    pub fn store(&self, spec: &RunSpec, bed: &Bed) -> Result<(), RunError> {
-        write_streamed(&self.path(spec), |w| bed.write_to(w))
+    /// Stores a bed under its key (a temporary file, then a rename: readers never see half a
+    /// bed).
+    pub fn store(&self, bed: &Bed) -> Result<(), RunError> {
+        write_streamed(&self.path_of(&bed.key), |w| bed.write_to(w))
     }
 
-    /// The cached bed, or a new one built (calling `on_check` after every check interval)
-    /// and stored.
+    /// The cached bed of `spec`, or a new one built (calling `on_check` after every check
+    /// interval) and stored. A spec with `bed.packing` reads that file (relative to the
+    /// working directory) and keys the bed by its content as well.
     pub fn get_or_build(
         &self,
         spec: &RunSpec,
         mut on_check: impl FnMut(&BedBuilder),
     ) -> Result<(Bed, BedSource), RunError> {
-        if let Some(bed) = self.load(spec) {
-            return Ok((bed, BedSource::Cache));
-        }
-        let mut builder = BedBuilder::new(spec);
+        let (key, mut builder) = match &spec.bed.preparation {
+            Preparation::Packing { path, .. } => {
+                let path = PathBuf::from(path);
+                let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
+                let bad = |message: String| RunError::Packing {
+                    path: path.clone(),
+                    message,
+                };
+                let packing = Packing::parse(&text).map_err(|e| bad(e.to_string()))?;
+                check_packing(spec, &packing).map_err(|e| bad(e.to_string()))?;
+                let digest = sha256_hex(text.as_bytes());
+                let key = bed_key(spec, Some(&digest));
+                if let Some(bed) = self.load_key(&key) {
+                    return Ok((bed, BedSource::Cache));
+                }
+                (key, BedBuilder::from_packing(spec, &packing, &digest))
+            }
+            Preparation::Poured { .. } => {
+                let key = bed_key(spec, None);
+                if let Some(bed) = self.load_key(&key) {
+                    return Ok((bed, BedSource::Cache));
+                }
+                (key, BedBuilder::new(spec))
+            }
+        };
         while builder.advance() != Phase::Done {
             on_check(&builder);
         }
         let bed = builder.finish();
-        self.store(spec, &bed)?;
+        debug_assert_eq!(bed.key, key);
+        self.store(&bed)?;
         Ok((bed, BedSource::Built))
     }
+}
+
+/// Refuses a bed that did not come to rest: its curve would measure the settling, not the
+/// bed's resistance.
+pub fn require_rest(bed: &Bed) -> Result<(), RunError> {
+    let r = &bed.report;
+    if r.at_rest {
+        return Ok(());
+    }
+    Err(RunError::BedNotAtRest {
+        ke_over_pe: r.ke_over_pe,
+        displacement: r
+            .max_displacement_m
+            .map_or("not measured".into(), |d| format!("{d:.3e} m")),
+        rule: if r.max_displacement_m.is_some() {
+            format!(
+                " and a checked packing may move at most {} d_min",
+                crate::dem::bed::CHECK_DISPLACEMENT
+            )
+        } else {
+            " within the preparation's time cap".into()
+        },
+    })
 }
 
 /// `run.json`: the solver's metrics plus what the caller measured.
@@ -203,6 +260,9 @@ pub fn run_penetration(
     mut observe: impl FnMut(&Progress, &Penetration) -> Control,
 ) -> Result<RunOutcome, RunError> {
     let resumed = opts.resume.is_some();
+    if !resumed {
+        require_rest(&bed)?;
+    }
     let mut pen = match opts.resume {
         Some((path, bytes)) => {
             Penetration::resume(spec, &bytes).map_err(|source| RunError::Checkpoint {

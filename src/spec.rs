@@ -68,6 +68,24 @@ pub struct RawBed {
     pub d_max: f64,
     /// Packing seed (default 1).
     pub seed: u64,
+    /// How the bed is prepared (default "poured"): "poured" (grains inserted at rest in a
+    /// dilute random arrangement and settled under gravity with friction on from the start,
+    /// as LIGGGHTS `insert/pack` and a settle) or "dense" (settled frictionless, the spec's
+    /// friction switched on at rest: the densest random packing, φ ≈ 0.64).
+    pub preparation: String,
+    /// Friction coefficient grain–grain and grain–wall during a poured preparation,
+    /// dimensionless (default: the spec's `material.friction_pp` and `material.friction_pw`);
+    /// replaced by the spec's at rest. Lower values give denser beds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub preparation_friction: Option<f64>,
+    /// A packing file to start from instead of preparing one (CSV `x_m,y_m,z_m,radius_m` or
+    /// a LIGGGHTS `dump custom` with id, x, y, z, radius; m), relative to the spec file.
+    /// Read by `demsweep run` only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub packing: Option<String>,
+    /// What is done with `packing` (default "settle"): "settle" (settled under the spec's
+    /// laws until at rest) or "check" (relaxed briefly; refused unless it is at rest).
+    pub packing_mode: String,
 }
 
 impl Default for RawBed {
@@ -79,6 +97,10 @@ impl Default for RawBed {
             d_min: 0.0025,
             d_max: 0.0040,
             seed: 1,
+            preparation: "poured".into(),
+            preparation_friction: None,
+            packing: None,
+            packing_mode: "settle".into(),
         }
     }
 }
@@ -214,6 +236,29 @@ pub enum Shape {
     Polygon(Vec<[f64; 2]>),
 }
 
+/// How a bed is prepared, validated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Preparation {
+    /// Inserted at rest (random, solid fraction 0.32) and settled under gravity with
+    /// grain–grain friction `friction_pp` and grain–wall friction `friction_pw`; the spec's
+    /// friction replaces them at rest. `dense` is this with both at zero.
+    Poured {
+        friction_pp: Friction,
+        friction_pw: Friction,
+    },
+    /// Start from a packing file (path as written in the spec, resolved by the caller).
+    Packing { path: String, mode: PackingMode },
+}
+
+/// What is done with a given packing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PackingMode {
+    /// Settled under the spec's laws until at rest.
+    Settle,
+    /// Relaxed briefly under the spec's laws; refused unless it stays at rest.
+    Check,
+}
+
 /// The container and grains, validated.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BedSpec {
@@ -223,6 +268,7 @@ pub struct BedSpec {
     pub d_min: f64,
     pub d_max: f64,
     pub seed: u64,
+    pub preparation: Preparation,
 }
 
 impl BedSpec {
@@ -333,13 +379,17 @@ impl RunSpec {
     /// Checks every rule and builds the typed spec.
     pub fn from_raw(raw: RawRunSpec) -> Result<Self, SpecError> {
         let b = &raw.bed;
-        let bed = BedSpec {
+        let mut bed = BedSpec {
             width: positive("bed.width", b.width)?,
             length: positive("bed.length", b.length)?,
             height: positive("bed.height", b.height)?,
             d_min: positive("bed.d_min", b.d_min)?,
             d_max: positive("bed.d_max", b.d_max)?,
             seed: b.seed,
+            preparation: Preparation::Poured {
+                friction_pp: Friction::ZERO,
+                friction_pw: Friction::ZERO,
+            },
         };
         if bed.d_min > bed.d_max {
             return Err(SpecError::rule(
@@ -369,6 +419,7 @@ impl RunSpec {
             friction_pp: Friction::new("material.friction_pp", m.friction_pp)?,
             friction_pw: Friction::new("material.friction_pw", m.friction_pw)?,
         };
+        bed.preparation = parse_preparation(b, &material)?;
         if !(material.poisson_ratio > -1.0 && material.poisson_ratio < 0.5) {
             return Err(SpecError::rule(
                 "material.poisson_ratio",
@@ -488,6 +539,71 @@ impl RunSpec {
         let mut raw = self.raw.clone();
         f(&mut raw);
         Self::from_raw(raw)
+    }
+}
+
+fn parse_preparation(b: &RawBed, m: &MaterialSpec) -> Result<Preparation, SpecError> {
+    let mode = match b.packing_mode.as_str() {
+        "settle" => PackingMode::Settle,
+        "check" => PackingMode::Check,
+        other => {
+            return Err(SpecError::rule(
+                "bed.packing_mode",
+                format!("must be \"settle\" or \"check\", not {other:?}"),
+            ))
+        }
+    };
+    if let Some(path) = &b.packing {
+        if path.trim().is_empty() {
+            return Err(SpecError::rule("bed.packing", "must name a file"));
+        }
+        if b.preparation_friction.is_some() {
+            return Err(SpecError::rule(
+                "bed.preparation_friction",
+                "does not apply to a bed read from bed.packing",
+            ));
+        }
+        return Ok(Preparation::Packing {
+            path: path.clone(),
+            mode,
+        });
+    }
+    if b.packing_mode != "settle" {
+        return Err(SpecError::rule(
+            "bed.packing_mode",
+            "only applies with bed.packing",
+        ));
+    }
+    match b.preparation.as_str() {
+        "poured" => Ok(match b.preparation_friction {
+            Some(mu) => {
+                let mu = Friction::new("bed.preparation_friction", mu)?;
+                Preparation::Poured {
+                    friction_pp: mu,
+                    friction_pw: mu,
+                }
+            }
+            None => Preparation::Poured {
+                friction_pp: m.friction_pp,
+                friction_pw: m.friction_pw,
+            },
+        }),
+        "dense" => {
+            if b.preparation_friction.is_some() {
+                return Err(SpecError::rule(
+                    "bed.preparation_friction",
+                    "does not apply to preparation = \"dense\" (settled frictionless); use \"poured\"",
+                ));
+            }
+            Ok(Preparation::Poured {
+                friction_pp: Friction::ZERO,
+                friction_pw: Friction::ZERO,
+            })
+        }
+        other => Err(SpecError::rule(
+            "bed.preparation",
+            format!("must be \"poured\" or \"dense\", not {other:?}"),
+        )),
     }
 }
 
@@ -636,6 +752,8 @@ mod tests {
             .expect("README has a spec reference");
         let mut raw = RawRunSpec::default();
         raw.intruder.vertices = Some(vec![[0.0, 0.0]]);
+        raw.bed.preparation_friction = Some(0.1);
+        raw.bed.packing = Some("bed.csv".into());
         let value = serde_json::to_value(&raw).expect("serialises");
         let sections = value.as_object().expect("an object");
         let mut n = 0;
@@ -649,7 +767,7 @@ mod tests {
                 n += 1;
             }
         }
-        assert_eq!(n, 23);
+        assert_eq!(n, 27);
     }
 
     fn polygon_area(v: &[[f64; 2]]) -> f64 {

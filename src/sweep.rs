@@ -117,7 +117,14 @@ impl SweepSpec {
             ));
         }
         // The base alone must be a valid run spec.
-        raw_from_value(&self.base, |path| format!("base.{path}"))?;
+        let base = raw_from_value(&self.base, |path| format!("base.{path}"))?;
+        const NO_PACKING: &str = "a packing file is read only by `demsweep run`: the service and its workers cannot read files of the submitting machine";
+        if base.bed.packing.is_some() {
+            return Err(SweepError::new("base.bed.packing", NO_PACKING));
+        }
+        if self.grid.contains_key("bed.packing") {
+            return Err(SweepError::new("grid.\"bed.packing\"", NO_PACKING));
+        }
         for (key, values) in &self.grid {
             if key.split('.').any(str::is_empty) {
                 return Err(SweepError::new(
@@ -284,6 +291,28 @@ intruder = { radius = 0.0045, height = 0.008, velocity = 0.05 }
         assert!(e.to_string().contains("frction_pp"), "{e}");
         let e = SweepSpec::from_toml(BASE).unwrap().expand(5).unwrap_err();
         assert_eq!(e.field, "grid");
+    }
+
+    /// The service cannot read a submitter's files: a packing in the base or the grid is
+    /// refused, naming where it is.
+    #[test]
+    fn packings_are_refused_by_the_service() {
+        let with_base = BASE.replace(
+            "height = 0.022 }",
+            "height = 0.022, packing = \"bed.csv\" }",
+        );
+        let e = SweepSpec::from_toml(&with_base)
+            .unwrap()
+            .expand(100)
+            .unwrap_err();
+        assert_eq!(e.field, "base.bed.packing", "{e}");
+        let with_grid = BASE.replace("[grid]", "[grid]\n\"bed.packing\" = [\"a.csv\"]");
+        let e = SweepSpec::from_toml(&with_grid)
+            .unwrap()
+            .expand(100)
+            .unwrap_err();
+        assert_eq!(e.field, "grid.\"bed.packing\"", "{e}");
+        assert!(e.to_string().contains("demsweep run"), "{e}");
     }
 
     #[test]

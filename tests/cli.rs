@@ -92,7 +92,7 @@ fn run_writes_curve_and_run_json() {
     assert!(summary.starts_with("done:"), "{summary}");
     let csv = std::fs::read_to_string(out.join("curve.csv")).unwrap();
     assert!(csv.starts_with(
-        "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n\n"
+        "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n,f_rim_z_n\n"
     ));
     assert!(csv.lines().count() > 20);
     let run: serde_json::Value =
@@ -169,12 +169,12 @@ fn fit_of_a_broken_curve_exits_3_with_a_reason() {
         ("header.csv", "a,b,c\n1,2,3\n".to_string()),
         (
             "nan.csv",
-            "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n\n0.001,NaN,0,0,0,0\n"
+            "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n,f_rim_z_n\n0.001,NaN,0,0,0,0,0\n"
                 .to_string(),
         ),
         (
             "two.csv",
-            "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n\n0.001,1,0,0,0,1\n0.002,2,0,0,0,2\n"
+            "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n,f_rim_z_n\n0.001,1,0,0,0,1,0\n0.002,2,0,0,0,2,0\n"
                 .to_string(),
         ),
     ];
@@ -311,4 +311,134 @@ fn tiny_job_runs_and_fits_with_finite_numbers() {
         fit["slope"].as_f64().unwrap() > 0.0,
         "the force grows with depth: {fit}"
     );
+}
+
+/// A settled bed goes out as a packing and comes back in: `export bed` writes CSV and a
+/// LIGGGHTS dump; a spec with `bed.packing` (relative to the spec file) and
+/// `packing_mode = "check"` starts from either, finds it at rest, and penetrates it. A packing
+/// that does not fit the box or does not parse is refused naming the file and the grain or
+/// line, and nothing is written.
+#[test]
+fn packings_go_out_and_come_back_in() {
+    let dir = common::temp_dir("cli", "packing");
+    let spec = write(&dir, "small.toml", SMALL);
+    let exported = dir.join("bed");
+    let o = demsweep(&[
+        "export",
+        "bed",
+        spec.to_str().unwrap(),
+        exported.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(exported.join("packing.csv")).unwrap();
+    let dump = std::fs::read_to_string(exported.join("packing.dump")).unwrap();
+    assert!(csv.starts_with("id,x_m,y_m,z_m,radius_m\n"));
+    assert!(dump.contains("ITEM: ATOMS id type x y z radius\n"));
+    assert_eq!(csv.lines().count(), dump.lines().count() - 8);
+    let check = "packing_mode = \"check\"\n[intruder]";
+    for file in ["bed/packing.csv", "bed/packing.dump"] {
+        let text = SMALL.replace("[intruder]", &format!("packing = \"{file}\"\n{check}"));
+        let from = write(&dir, "from.toml", &text);
+        let out = dir.join(format!("out-{}", file.replace('/', "-")));
+        let o = demsweep(&[
+            "run",
+            "--spec",
+            from.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(
+            o.status.success(),
+            "{file}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let run: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
+        assert_eq!(run["bed"]["preparation"], "packing", "{run}");
+        assert_eq!(run["bed"]["at_rest"], true, "{run}");
+        assert_eq!(
+            run["grains"].as_u64().unwrap() as usize,
+            csv.lines().count() - 1
+        );
+        assert!(run["bed"]["max_displacement_m"].as_f64().unwrap() < 0.00025);
+    }
+    // a packing that does not fit the box, or does not parse
+    write(
+        &dir,
+        "outside.csv",
+        "x_m,y_m,z_m,radius_m\n0.02,0,0.01,0.0015\n",
+    );
+    write(
+        &dir,
+        "broken.csv",
+        "x_m,y_m,z_m,radius_m\n0,0,0.01,0.0015\n0,0,zz,0.0015\n",
+    );
+    for (file, says) in [("outside.csv", "grain 0"), ("broken.csv", "line 3")] {
+        let text = SMALL.replace("[intruder]", &format!("packing = \"{file}\"\n[intruder]"));
+        let bad = write(&dir, "bad.toml", &text);
+        let out = dir.join("out-bad");
+        let o = demsweep(&[
+            "run",
+            "--spec",
+            bad.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success());
+        assert!(stderr.contains(file) && stderr.contains(says), "{stderr}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(!out.join("curve.csv").exists());
+    }
+}
+
+/// `export liggghts` writes a whole deck: every placeholder filled, the spec's numbers in
+/// it, run.sh executable; with --with-bed also demsweep's packing as a read_data file.
+#[test]
+fn liggghts_export_writes_a_complete_deck() {
+    let dir = common::temp_dir("cli", "liggghts");
+    let spec = write(
+        &dir,
+        "small.toml",
+        &SMALL.replace("seed = 5", "seed = 5\n[material]\nfriction_pp = 0.3"),
+    );
+    let out = dir.join("deck");
+    let o = demsweep(&[
+        "export",
+        "liggghts",
+        spec.to_str().unwrap(),
+        out.to_str().unwrap(),
+        "--with-bed",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for name in [
+        "in.settle",
+        "in.settle_packing",
+        "in.penetrate",
+        "run.sh",
+        "demsweep_liggghts.py",
+        "packing.data",
+        "bottom.stl",
+        "lateral.stl",
+        "top.stl",
+    ] {
+        let text = std::fs::read_to_string(out.join(name)).unwrap();
+        assert!(!text.contains("{{"), "{name} has an unfilled placeholder");
+    }
+    let settle = std::fs::read_to_string(out.join("in.settle")).unwrap();
+    assert!(
+        settle.contains("coefficientFriction peratomtypepair 3 0.3 0.5 0.5"),
+        "{settle}"
+    );
+    let data = std::fs::read_to_string(out.join("packing.data")).unwrap();
+    assert!(data.contains("3 atom types") && data.contains("\nAtoms\n"));
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(out.join("run.sh"))
+            .unwrap()
+            .permissions()
+            .mode();
+        assert!(mode & 0o111 != 0, "run.sh is not executable");
+    }
 }

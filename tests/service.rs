@@ -401,7 +401,7 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
         assert_eq!(r["state"], "done");
         let csv = srv.curve_csv(r["id"].as_i64().unwrap());
         assert!(csv.starts_with(
-            "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n\n"
+            "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n,f_rim_z_n\n"
         ));
         assert!(csv.lines().count() > 10);
     }

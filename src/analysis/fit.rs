@@ -269,6 +269,7 @@ fn check_finite(curve: &Curve) -> Result<(), AnalysisError> {
             ("f_lat_tangential_n", s.f_lat_tangential_n),
             ("f_lateral_z_n", s.f_lateral_z_n),
             ("f_total_z_n", s.f_total_z_n),
+            ("f_rim_z_n", s.f_rim_z_n),
         ];
         if let Some((column, _)) = columns.iter().find(|(_, v)| !v.is_finite()) {
             return Err(AnalysisError::NonFinite { index, column });
@@ -598,6 +599,7 @@ pub(crate) mod tests {
                         f_lat_tangential_n: ft,
                         f_lateral_z_n: ft,
                         f_total_z_n: f_star * norm.force_scale_n() + ft,
+                        f_rim_z_n: 0.0,
                     }
                 })
                 .collect();
@@ -1064,6 +1066,7 @@ pub(crate) mod tests {
                     f_lat_tangential_n: pick(&mut rng),
                     f_lateral_z_n: 0.0,
                     f_total_z_n: 0.0,
+                    f_rim_z_n: 0.0,
                 })
                 .collect();
             let curve = Curve { samples };

@@ -1,52 +1,93 @@
-//! The bed: a dense random packing of the grain size distribution in the box container,
-//! settled under gravity until at rest (DESIGN.md protocol, step 1).
+//! The bed: grains poured into the box container and settled under gravity until at rest
+//! (docs/model.md, "Bed preparation"), or a given packing read from a file.
 //!
-//! Grains with diameters uniform in [d_min, d_max] start on a jittered cubic lattice of
-//! spacing 1.05 d_max and fall under g = 9.81 m/s². The preparation has two phases:
+//! Poured (the default, as LIGGGHTS `insert/pack` and a settle): diameters uniform in
+//! [d_min, d_max] are inserted at rest at random, without overlap, into the box up to the
+//! height where their solid fraction is [`INSERT_FRACTION`] = 0.32, and fall under
+//! g = 9.81 m/s². Settling has up to two phases:
 //!
-//! 1. frictionless (μ_pp = μ_pw = 0) until the kinetic energy drops below 1e-4 of the bed's
-//!    potential energy: frictionless grains slip into a dense random packing (φ ≈ 0.62);
-//! 2. the spec's friction switched on, until E_kin < 1e-6 E_pot: the bed at rest, with its
-//!    tangential springs loaded.
+//! 1. the preparation friction μ_prep (grain–grain and grain–wall; by default the spec's own
+//!    friction) until E_kin < 1e-6 E_pot, or, when μ_prep differs from the spec's friction,
+//!    until E_kin < 1e-4 E_pot;
+//! 2. (only when μ_prep differs) the spec's friction, until E_kin < 1e-6 E_pot: at rest with
+//!    its tangential springs loaded under the spec's laws.
 //!
-//! The grain count is chosen to reach the fill height `bed.height`:
-//! N = φ_fill W L H / E[π d³/6] with φ_fill = 0.625, the bulk fraction (walls and the rough
-//! surface included) that such beds reach to their mean top height. The solid fraction reported is measured in the interior (one d_max away from
-//! walls, floor and surface), so wall layering does not bias it.
+//! `dense` is μ_prep = 0: frictionless grains slip into the densest random packing
+//! (φ ≈ 0.64). Lower μ_prep gives denser beds, the usual way to set φ.
+//!
+//! Fill height. The grain count is N = φ_fill(μ_prep) W L H / E[π d³/6], with the bulk
+//! fraction (walls and the rough surface included) that such beds reach to their mean top
+//! height, [`fill_fraction`]; if the settled bed's mean top misses `bed.height` by more than
+//! [`FILL_TOLERANCE`], it is poured once more with N scaled by H / z_top.
+//!
+//! The solid fraction reported is measured in the interior (one d_max away from walls, floor
+//! and surface), so wall layering does not bias it; the report also gives the fill height and
+//! the share of the weight that the side walls carry (Janssen).
 
 use super::grains::Grains;
 use super::neighbors::Wall;
+use super::packing::Packing;
 use super::vec3::Vec3;
 use super::world::{Laws, World};
 use super::{laws, time_step, GRAVITY, SOLVER_VERSION};
-use crate::spec::{sha256_hex, RunSpec};
+use crate::spec::{sha256_hex, Friction, PackingMode, Preparation, RunSpec};
 use serde::{Deserialize, Serialize};
 
-/// Bulk solid fraction assumed when sizing a bed to its fill height.
-pub const FILL_FRACTION: f64 = 0.625;
+/// Solid fraction of the grains as inserted, before they fall (LIGGGHTS users' usual
+/// `insert/pack ... volumefraction_region 0.32`).
+pub const INSERT_FRACTION: f64 = 0.32;
+/// Largest miss of the fill height `bed.height` accepted without pouring again, as a
+/// share of it.
+pub const FILL_TOLERANCE: f64 = 0.02;
 /// Steps between two rest checks.
 const CHECK_EVERY: u64 = 1000;
-/// E_kin / E_pot that ends the frictionless phase.
+/// E_kin / E_pot that ends the preparation-friction phase when the spec's friction follows.
 const PHASE1_REST: f64 = 1e-4;
 /// E_kin / E_pot at which the bed counts as at rest.
 pub const REST: f64 = 1e-6;
 /// Longest simulated time a phase may take, s.
 const MAX_PHASE_TIME: f64 = 3.0;
+/// Longest simulated time a given packing may take to show it is at rest (`check`), s.
+const MAX_CHECK_TIME: f64 = 0.15;
+/// Largest grain displacement a `check`ed packing may make while relaxing, as a share of
+/// d_min.
+pub const CHECK_DISPLACEMENT: f64 = 0.1;
+
+/// Bulk solid fraction (walls and surface included) that a poured bed reaches to its mean
+/// top height, as a function of the preparation friction μ_prep (grain–grain):
+/// φ_fill = 0.566 + 0.059 exp(−μ_prep / 0.2), 0.625 frictionless, 0.571 at μ 0.5. A first
+/// estimate for the grain count; the preparation corrects it (see the module notes).
+pub fn fill_fraction(preparation_friction: f64) -> f64 {
+    0.566 + 0.059 * (-preparation_friction / 0.2).exp()
+}
 
 /// Numbers that describe a settled bed.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BedReport {
     pub grains: usize,
-    /// Interior solid fraction φ.
+    /// "poured", "dense" or "packing".
+    pub preparation: String,
+    /// Grain–grain friction during settling (dimensionless); null for a given packing.
+    pub preparation_friction: Option<f64>,
+    /// Interior solid fraction φ (one d_max from the walls, the floor and the surface).
     pub solid_fraction: f64,
-    /// Mean height of the tops of the highest grains over the whole bed, m.
-    pub surface_z_m: f64,
-    /// Steps the preparation took.
+    /// Fill height: mean of the highest grain tops in d_max columns over the whole bed, m.
+    pub fill_height_m: f64,
+    /// Vertical force on the side walls over the grains' weight: the share of the weight the
+    /// walls carry by friction (Janssen); the floor carries the rest.
+    pub wall_weight_share: f64,
+    /// Steps the preparation took (all pours).
     pub settle_steps: u64,
+    /// How many times the bed was poured to reach its fill height.
+    pub pours: u32,
     /// E_kin / E_pot at the end.
     pub ke_over_pe: f64,
-    /// Whether the rest criterion was met (else the time cap ended the preparation).
+    /// Whether the rest criterion was met (else the time cap ended the preparation, or a
+    /// checked packing moved).
     pub at_rest: bool,
+    /// Largest grain displacement during the preparation of a given packing, m (null for a
+    /// poured bed).
+    pub max_displacement_m: Option<f64>,
 }
 
 /// A settled bed: the whole solver state (contact history included) and its report.
@@ -58,7 +99,7 @@ pub struct Bed {
     pub key: String,
 }
 
-const BED_MAGIC: &[u8; 8] = b"DSBED\x00\x01\x00";
+const BED_MAGIC: &[u8; 8] = b"DSBED\x00\x02\x00";
 
 impl Bed {
     /// Serialises the bed (for the on-disk cache) into any writer, streaming, so a large bed
@@ -83,17 +124,19 @@ impl Bed {
 }
 
 /// The cache key of a spec's bed: a hash of everything the settled bed depends on
-/// (container, sizes, seed, material, time step, damping, skin, grain count, solver
-/// version; a change to the preparation itself must bump [`SOLVER_VERSION`]).
-pub fn bed_key(spec: &RunSpec) -> String {
+/// (container, sizes, seed, preparation, material, time step, damping, skin, solver version;
+/// a change to the preparation itself must bump [`SOLVER_VERSION`]). `packing_digest` is the
+/// SHA-256 of a given packing's text.
+pub fn bed_key(spec: &RunSpec, packing_digest: Option<&str>) -> String {
     let raw = spec.raw();
     let key = serde_json::json!({
         "bed": raw.bed,
+        "preparation": spec.bed.preparation,
+        "packing_digest": packing_digest,
         "material": raw.material,
         "time_step_factor": raw.solver.time_step_factor,
         "damping": raw.solver.damping,
         "skin": raw.solver.skin,
-        "grains": grain_count(spec),
         "solver": SOLVER_VERSION,
     });
     sha256_hex(key.to_string().as_bytes())
@@ -148,39 +191,139 @@ pub fn box_walls(width: f64, length: f64) -> Vec<Wall> {
     ]
 }
 
-/// Number of grains that fill the spec's box to `bed.height`.
+/// First estimate of the number of grains that fill the spec's box to `bed.height` (poured
+/// beds; see [`fill_fraction`]).
 pub fn grain_count(spec: &RunSpec) -> usize {
     let b = &spec.bed;
-    (FILL_FRACTION * b.width * b.length * b.height / b.mean_grain_volume()).round() as usize
+    let mu = match &b.preparation {
+        Preparation::Poured { friction_pp, .. } => friction_pp.get(),
+        Preparation::Packing { .. } => spec.material.friction_pp.get(),
+    };
+    (fill_fraction(mu) * b.width * b.length * b.height / b.mean_grain_volume()).round() as usize
 }
 
-/// Grains on a jittered cubic lattice above the floor, radii uniform in [d_min/2, d_max/2].
-pub fn lattice_grains(spec: &RunSpec, count: usize) -> Grains {
+/// `count` grains, diameters uniform in [d_min, d_max], inserted at rest at random positions
+/// without overlap inside the box (floor and walls included), from the floor up to the height
+/// where their solid fraction is [`INSERT_FRACTION`]; a grain that finds no place in 1000
+/// tries raises that height by 5%. Deterministic in `bed.seed`.
+pub fn poured_grains(spec: &RunSpec, count: usize) -> Grains {
     let b = &spec.bed;
     let mut rng = SplitMix64::new(b.seed);
-    let spacing = 1.05 * b.d_max;
-    let nx = ((b.width / spacing).floor() as usize).max(1);
-    let ny = ((b.length / spacing).floor() as usize).max(1);
-    let x0 = -0.5 * (nx as f64 - 1.0) * spacing;
-    let y0 = -0.5 * (ny as f64 - 1.0) * spacing;
-    let jitter = 0.02 * b.d_max;
+    let radii: Vec<f64> = (0..count)
+        .map(|_| 0.5 * (b.d_min + (b.d_max - b.d_min) * rng.next_f64()))
+        .collect();
+    let volume: f64 = radii
+        .iter()
+        .map(|r| 4.0 / 3.0 * std::f64::consts::PI * r.powi(3))
+        .sum();
+    let mut top = (volume / (INSERT_FRACTION * b.width * b.length)).max(b.d_max);
+    // a grid of cells of side d_max over the box, z slowest so that it can grow upwards
+    let cell = b.d_max;
+    let (hx, hy) = (0.5 * b.width, 0.5 * b.length);
+    let nx = ((b.width / cell).ceil() as usize).max(1);
+    let ny = ((b.length / cell).ceil() as usize).max(1);
+    let mut cells: Vec<Vec<u32>> = Vec::new();
+    let index = |p: Vec3| -> (usize, usize, usize) {
+        (
+            (((p.x + hx) / cell) as usize).min(nx - 1),
+            (((p.y + hy) / cell) as usize).min(ny - 1),
+            (p.z / cell).max(0.0) as usize,
+        )
+    };
     let mut grains = Grains::default();
-    for k in 0..count {
-        let (ix, iy, iz) = (k % nx, (k / nx) % ny, k / (nx * ny));
-        let r = 0.5 * (b.d_min + (b.d_max - b.d_min) * rng.next_f64());
-        let pos = Vec3::new(
-            x0 + ix as f64 * spacing + jitter * (2.0 * rng.next_f64() - 1.0),
-            y0 + iy as f64 * spacing + jitter * (2.0 * rng.next_f64() - 1.0),
-            0.5 * spacing + iz as f64 * spacing,
-        );
+    for &r in &radii {
+        let mut tries = 0;
+        let pos = loop {
+            tries += 1;
+            if tries > 1000 {
+                top *= 1.05;
+                tries = 1;
+            }
+            let p = Vec3::new(
+                -hx + r + (b.width - 2.0 * r) * rng.next_f64(),
+                -hy + r + (b.length - 2.0 * r) * rng.next_f64(),
+                r + (top - 2.0 * r).max(0.0) * rng.next_f64(),
+            );
+            let (ix, iy, iz) = index(p);
+            let free = (iz.saturating_sub(1)..=iz + 1).all(|jz| {
+                (iy.saturating_sub(1)..=(iy + 1).min(ny - 1)).all(|jy| {
+                    (ix.saturating_sub(1)..=(ix + 1).min(nx - 1)).all(|jx| {
+                        cells.get((jz * ny + jy) * nx + jx).is_none_or(|list| {
+                            list.iter().all(|&g| {
+                                let g = g as usize;
+                                let reach = r + grains.radius[g];
+                                (grains.pos[g] - p).norm2() >= reach * reach
+                            })
+                        })
+                    })
+                })
+            });
+            if free {
+                break p;
+            }
+        };
+        let (ix, iy, iz) = index(pos);
+        let k = (iz * ny + iy) * nx + ix;
+        if cells.len() <= k {
+            cells.resize((iz + 1) * nx * ny, Vec::new());
+        }
+        cells[k].push(grains.len() as u32);
         grains.push(pos, r, spec.material.density);
     }
     grains
 }
 
-/// Mean height of the tops of the highest grains, m: the region (a disc of radius `radius`
-/// around (cx, cy), or everything) is cut into square columns of side `column` (m); each
-/// column's highest grain top z + R counts once.
+/// The grains of a given packing, of the spec's material density.
+pub fn packing_grains(spec: &RunSpec, packing: &Packing) -> Grains {
+    let mut grains = Grains::default();
+    for (&p, &r) in packing.pos.iter().zip(&packing.radius) {
+        grains.push(p, r, spec.material.density);
+    }
+    grains
+}
+
+/// Why a given packing cannot be a bed of this spec.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PackingFit {
+    #[error("grain {index} (at {x:.6}, {y:.6}, {z:.6} m, radius {radius:.6} m) is outside the spec's box ({width} x {length} m, floor z = 0)")]
+    Outside {
+        index: usize,
+        x: f64,
+        y: f64,
+        z: f64,
+        radius: f64,
+        width: f64,
+        length: f64,
+    },
+}
+
+/// Checks that every grain of a packing lies in the spec's box (overlapping a wall by at
+/// most 10% of its radius, as settled grains do).
+pub fn check_packing(spec: &RunSpec, packing: &Packing) -> Result<(), PackingFit> {
+    let (hx, hy) = (0.5 * spec.bed.width, 0.5 * spec.bed.length);
+    for (index, (&p, &r)) in packing.pos.iter().zip(&packing.radius).enumerate() {
+        let slack = 0.9 * r;
+        if p.x.abs() > hx - slack || p.y.abs() > hy - slack || p.z < slack {
+            return Err(PackingFit::Outside {
+                index,
+                x: p.x,
+                y: p.y,
+                z: p.z,
+                radius: r,
+                width: spec.bed.width,
+                length: spec.bed.length,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Mean height of the tops of the highest grains, m. The plane is cut into square columns of
+/// side `column` (m) aligned at (cx, cy); with a `radius`, the columns whose centre lies in
+/// the disc of that radius around (cx, cy) count, each whole (every grain whose centre is in
+/// the column, also past the disc's edge, so that a column cut by the edge is not biased
+/// low); without one, every column that holds a grain. Each column's highest grain top
+/// z + R counts once.
 pub fn surface_height(
     grains: &Grains,
     centre: (f64, f64),
@@ -192,12 +335,13 @@ pub fn surface_height(
     for k in 0..grains.len() {
         let p = grains.pos[k];
         let (dx, dy) = (p.x - centre.0, p.y - centre.1);
+        let key = ((dx / column).floor() as i64, (dy / column).floor() as i64);
         if let Some(r) = radius {
-            if dx * dx + dy * dy > r * r {
+            let (mx, my) = ((key.0 as f64 + 0.5) * column, (key.1 as f64 + 0.5) * column);
+            if mx * mx + my * my > r * r {
                 continue;
             }
         }
-        let key = ((dx / column).floor() as i64, (dy / column).floor() as i64);
         let top = p.z + grains.radius[k];
         let e = tops.entry(key).or_insert(f64::MIN);
         *e = e.max(top);
@@ -278,51 +422,134 @@ pub fn interior_solid_fraction(grains: &Grains, spec: &RunSpec, surface_z: f64) 
 /// Where a bed preparation is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Phase {
-    Frictionless,
-    Frictional,
+    /// Settling with the preparation friction (the spec's own for a plain poured bed).
+    Preparation,
+    /// Settling with the spec's friction after a preparation with another one.
+    Final,
     Done,
+}
+
+/// What a preparation starts from.
+#[derive(Clone, Debug)]
+enum Source {
+    /// Poured: the grain count, the pours so far and the preparation friction.
+    Poured {
+        count: usize,
+        pours: u32,
+        friction_pp: Friction,
+        friction_pw: Friction,
+    },
+    /// A given packing: the grains' starting positions by id, and what to do with them.
+    Packing { start: Vec<Vec3>, mode: PackingMode },
 }
 
 /// An incremental bed preparation, so the caller can report progress between chunks.
 pub struct BedBuilder {
     world: World,
+    /// The spec's laws (those of the penetration).
     laws: Laws,
+    source: Source,
     phase: Phase,
     phase_steps: u64,
     max_phase_steps: u64,
+    /// Steps of the pours before this one.
+    earlier_steps: u64,
     ke_over_pe: f64,
     at_rest: bool,
+    max_displacement: Option<f64>,
     key: String,
     spec: RunSpec,
 }
 
+/// The spec's laws with another grain–grain and grain–wall friction.
+fn with_friction(laws: Laws, pp: Friction, pw: Friction) -> Laws {
+    Laws {
+        grain: laws.grain.with_friction(pp.get()),
+        wall: laws.wall.with_friction(pw.get()),
+        intruder: laws.intruder,
+    }
+}
+
+fn new_world(spec: &RunSpec, grains: Grains, laws: Laws) -> World {
+    World::new(
+        grains,
+        box_walls(spec.bed.width, spec.bed.length),
+        Vec3::new(0.0, 0.0, -GRAVITY),
+        time_step(spec),
+        laws,
+        spec.solver.skin,
+    )
+}
+
 impl BedBuilder {
+    /// A poured (or dense) bed of the spec. For a spec with `bed.packing`, use
+    /// [`BedBuilder::from_packing`]; here such a spec is poured with its own friction.
     pub fn new(spec: &RunSpec) -> Self {
-        let grains = lattice_grains(spec, grain_count(spec));
-        let dt = time_step(spec);
-        let laws = laws(spec);
-        let frictionless = Laws {
-            grain: laws.grain.with_friction(0.0),
-            wall: laws.wall.with_friction(0.0),
-            intruder: laws.intruder,
+        let (friction_pp, friction_pw) = match &spec.bed.preparation {
+            Preparation::Poured {
+                friction_pp,
+                friction_pw,
+            } => (*friction_pp, *friction_pw),
+            Preparation::Packing { .. } => (spec.material.friction_pp, spec.material.friction_pw),
         };
-        let world = World::new(
-            grains,
-            box_walls(spec.bed.width, spec.bed.length),
-            Vec3::new(0.0, 0.0, -GRAVITY),
-            dt,
-            frictionless,
-            spec.solver.skin,
+        let count = grain_count(spec);
+        let laws = laws(spec);
+        let world = new_world(
+            spec,
+            poured_grains(spec, count),
+            with_friction(laws, friction_pp, friction_pw),
         );
-        BedBuilder {
+        Self::start(
+            spec,
             world,
-            laws,
-            phase: Phase::Frictionless,
+            Source::Poured {
+                count,
+                pours: 1,
+                friction_pp,
+                friction_pw,
+            },
+            bed_key(spec, None),
+            MAX_PHASE_TIME,
+        )
+    }
+
+    /// A bed from a given packing (already checked with [`check_packing`]), settled or
+    /// checked under the spec's laws; `digest` is the SHA-256 of the packing's text.
+    pub fn from_packing(spec: &RunSpec, packing: &Packing, digest: &str) -> Self {
+        let mode = match &spec.bed.preparation {
+            Preparation::Packing { mode, .. } => *mode,
+            Preparation::Poured { .. } => PackingMode::Settle,
+        };
+        let world = new_world(spec, packing_grains(spec, packing), laws(spec));
+        let cap = match mode {
+            PackingMode::Settle => MAX_PHASE_TIME,
+            PackingMode::Check => MAX_CHECK_TIME,
+        };
+        Self::start(
+            spec,
+            world,
+            Source::Packing {
+                start: packing.pos.clone(),
+                mode,
+            },
+            bed_key(spec, Some(digest)),
+            cap,
+        )
+    }
+
+    fn start(spec: &RunSpec, world: World, source: Source, key: String, cap: f64) -> Self {
+        BedBuilder {
+            max_phase_steps: (cap / world.dt).ceil() as u64,
+            world,
+            laws: laws(spec),
+            source,
+            phase: Phase::Preparation,
             phase_steps: 0,
-            max_phase_steps: (MAX_PHASE_TIME / dt).ceil() as u64,
+            earlier_steps: 0,
             ke_over_pe: f64::INFINITY,
             at_rest: false,
-            key: bed_key(spec),
+            max_displacement: None,
+            key,
             spec: spec.clone(),
         }
     }
@@ -331,9 +558,9 @@ impl BedBuilder {
         self.phase
     }
 
-    /// Steps taken so far.
+    /// Steps taken so far (all pours).
     pub fn steps(&self) -> u64 {
-        self.world.steps
+        self.earlier_steps + self.world.steps
     }
 
     /// E_kin / E_pot at the last check.
@@ -343,6 +570,21 @@ impl BedBuilder {
 
     pub fn grains(&self) -> usize {
         self.world.grains.len()
+    }
+
+    /// Whether the preparation friction differs from the spec's (two phases).
+    fn two_phase(&self) -> bool {
+        match &self.source {
+            Source::Poured {
+                friction_pp,
+                friction_pw,
+                ..
+            } => {
+                friction_pp.get() != self.laws.grain.friction
+                    || friction_pw.get() != self.laws.wall.friction
+            }
+            Source::Packing { .. } => false,
+        }
     }
 
     /// Runs one check interval (1000 steps) and moves to the next phase when due.
@@ -356,19 +598,62 @@ impl BedBuilder {
         let ke = self.world.grains.kinetic_energy();
         self.ke_over_pe = if pe > 0.0 { ke / pe } else { 0.0 };
         let timed_out = self.phase_steps >= self.max_phase_steps;
+        let rest = self.ke_over_pe < REST;
         match self.phase {
-            Phase::Frictionless if self.ke_over_pe < PHASE1_REST || timed_out => {
-                self.world.set_laws(self.laws);
-                self.phase = Phase::Frictional;
-                self.phase_steps = 0;
+            Phase::Preparation if self.two_phase() => {
+                if self.ke_over_pe < PHASE1_REST || timed_out {
+                    self.world.set_laws(self.laws);
+                    self.phase = Phase::Final;
+                    self.phase_steps = 0;
+                }
             }
-            Phase::Frictional if self.ke_over_pe < REST || timed_out => {
-                self.at_rest = self.ke_over_pe < REST;
-                self.phase = Phase::Done;
-            }
+            Phase::Preparation | Phase::Final if rest || timed_out => self.end_settling(rest),
             _ => {}
         }
         self.phase
+    }
+
+    /// The bed came to rest (or ran out of time): pour again if the fill height is missed,
+    /// else done.
+    fn end_settling(&mut self, rest: bool) {
+        let spec = &self.spec;
+        match &mut self.source {
+            Source::Poured {
+                count,
+                pours,
+                friction_pp,
+                friction_pw,
+            } => {
+                let top = surface_height(&self.world.grains, (0.0, 0.0), None, spec.bed.d_max);
+                let h = spec.bed.height;
+                if *pours == 1 && rest && (top - h).abs() > FILL_TOLERANCE * h && top > 0.0 {
+                    *count = ((*count as f64) * h / top).round().max(1.0) as usize;
+                    *pours += 1;
+                    self.earlier_steps += self.world.steps;
+                    self.world = new_world(
+                        spec,
+                        poured_grains(spec, *count),
+                        with_friction(self.laws, *friction_pp, *friction_pw),
+                    );
+                    self.phase = Phase::Preparation;
+                    self.phase_steps = 0;
+                    return;
+                }
+                self.at_rest = rest;
+            }
+            Source::Packing { start, mode } => {
+                let g = &self.world.grains;
+                let moved = (0..g.len())
+                    .map(|k| (g.pos[k] - start[g.id[k] as usize]).norm())
+                    .fold(0.0, f64::max);
+                self.max_displacement = Some(moved);
+                self.at_rest = match mode {
+                    PackingMode::Settle => rest,
+                    PackingMode::Check => rest && moved <= CHECK_DISPLACEMENT * spec.bed.d_min,
+                };
+            }
+        }
+        self.phase = Phase::Done;
     }
 
     /// Runs to the end.
@@ -380,14 +665,33 @@ impl BedBuilder {
     /// The settled bed (call when [`BedBuilder::advance`] returned [`Phase::Done`]).
     pub fn finish(self) -> Bed {
         let g = &self.world.grains;
-        let surface = surface_height(g, (0.0, 0.0), None, self.spec.bed.d_max);
+        let top = surface_height(g, (0.0, 0.0), None, self.spec.bed.d_max);
+        let weight: f64 = g.mass.iter().sum::<f64>() * GRAVITY;
+        let side: f64 = (1..self.world.walls.len())
+            .map(|k| -self.world.wall_force(k).z)
+            .sum();
+        let (preparation, preparation_friction, pours) = match &self.source {
+            Source::Poured {
+                pours, friction_pp, ..
+            } => (
+                self.spec.raw().bed.preparation.clone(),
+                Some(friction_pp.get()),
+                *pours,
+            ),
+            Source::Packing { .. } => ("packing".to_string(), None, 1),
+        };
         let report = BedReport {
             grains: g.len(),
-            solid_fraction: interior_solid_fraction(g, &self.spec, surface),
-            surface_z_m: surface,
-            settle_steps: self.world.steps,
+            preparation,
+            preparation_friction,
+            solid_fraction: interior_solid_fraction(g, &self.spec, top),
+            fill_height_m: top,
+            wall_weight_share: if weight > 0.0 { side / weight } else { 0.0 },
+            settle_steps: self.earlier_steps + self.world.steps,
+            pours,
             ke_over_pe: self.ke_over_pe,
             at_rest: self.at_rest,
+            max_displacement_m: self.max_displacement,
         };
         Bed {
             world: self.world,
@@ -409,10 +713,51 @@ mod tests {
     }
 
     #[test]
-    fn grain_count_fills_the_height() {
-        let spec = RunSpec::from_toml("[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.0535\n[intruder]\nradius = 0.01\nheight = 0.025\n").unwrap();
+    fn grain_count_follows_the_preparation() {
+        let bench = "[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.06\n[intruder]\nradius = 0.01\nheight = 0.025\n";
+        let poured = grain_count(&RunSpec::from_toml(bench).unwrap());
+        let dense = grain_count(
+            &RunSpec::from_toml(
+                &bench.replace("[intruder]", "preparation = \"dense\"\n[intruder]"),
+            )
+            .unwrap(),
+        );
+        // the LIGGGHTS bench bed: 11,285 grains poured to a 60 mm surface
+        assert!((10_800..11_800).contains(&poured), "{poured}");
+        let ratio = dense as f64 / poured as f64;
+        assert!(
+            (ratio - fill_fraction(0.0) / fill_fraction(0.5)).abs() < 1e-3,
+            "{ratio}"
+        );
+    }
+
+    /// Random insertion: no two grains overlap, none crosses a wall or the floor, and the
+    /// grains fill the box to the height of solid fraction 0.32.
+    #[test]
+    fn poured_grains_are_inserted_without_overlap() {
+        let spec = crate::dem::testbed::small_spec();
         let n = grain_count(&spec);
-        assert!((11_000..11_800).contains(&n), "{n}");
+        let g = poured_grains(&spec, n);
+        assert_eq!(g.len(), n);
+        let (hx, hy) = (0.5 * spec.bed.width, 0.5 * spec.bed.length);
+        let mut top: f64 = 0.0;
+        for a in 0..n {
+            let (p, r) = (g.pos[a], g.radius[a]);
+            assert!(
+                p.x.abs() <= hx - r && p.y.abs() <= hy - r && p.z >= r,
+                "grain {a} at {p:?}"
+            );
+            assert!((0.5 * spec.bed.d_min..=0.5 * spec.bed.d_max).contains(&r));
+            top = top.max(p.z + r);
+            for b in 0..a {
+                let reach = r + g.radius[b];
+                assert!((g.pos[b] - p).norm2() >= reach * reach, "{a} overlaps {b}");
+            }
+        }
+        // 0.32 where the insertion found room at once; random insertion near that fraction
+        // slows down, and the region then grows (measured 0.25 over the whole column here)
+        let phi = g.volume() / (spec.bed.width * spec.bed.length * top);
+        assert!((0.22..=0.33).contains(&phi), "inserted at phi {phi}");
     }
 
     /// A settled bed is at rest and dense, and the container holds exactly its weight.
@@ -424,7 +769,11 @@ mod tests {
         let ke = w.grains.kinetic_energy();
         let pe = w.grains.potential_energy(GRAVITY);
         assert!(ke < REST * pe, "KE/PE = {}", ke / pe);
-        assert!(bed.report.solid_fraction >= 0.58, "{:?}", bed.report);
+        assert!(
+            (0.55..0.63).contains(&bed.report.solid_fraction),
+            "{:?}",
+            bed.report
+        );
         let weight: f64 = w.grains.mass.iter().sum::<f64>() * GRAVITY;
         // floor plus the side walls' friction: the weight, to the residual elastic ringing of
         // a bed at rest (measured 0.15% here)
@@ -433,50 +782,149 @@ mod tests {
             (support - weight).abs() < 5e-3 * weight,
             "{support} vs {weight}"
         );
-        // the surface is near the requested fill height
+        let floor = -w.wall_force(0).z;
+        let share = bed.report.wall_weight_share;
+        assert!(
+            ((1.0 - floor / weight) - share).abs() < 5e-3,
+            "{share} vs floor {floor} of {weight}"
+        );
+        // the fill height is the requested one (a second pour corrects the first estimate)
         let h = crate::dem::testbed::small_spec().bed.height;
         assert!(
-            (bed.report.surface_z_m - h).abs() < 0.1 * h,
+            (bed.report.fill_height_m - h).abs() < 1.5 * FILL_TOLERANCE * h,
             "{:?}",
             bed.report
         );
     }
 
-    /// A settled bed stays settled: left alone for 20,000 more steps, also after a trip
-    /// through bytes (the bed cache), it neither gains energy nor moves enough to rebuild.
+    /// The preparation sets the density: frictionless settling (dense) packs closer than a
+    /// pour with the spec's friction, a preparation friction in between lands in between, and
+    /// each bed is at rest under the spec's friction at the end.
+    #[test]
+    fn the_preparation_sets_the_solid_fraction() {
+        let base = "[bed]\nwidth = 0.03\nlength = 0.03\nheight = 0.02\nseed = 5\n{}\n\
+                    [intruder]\nradius = 0.0045\nheight = 0.008\n";
+        let build = |extra: &str| {
+            let spec = RunSpec::from_toml(&base.replace("{}", extra)).unwrap();
+            let bed = BedBuilder::new(&spec).build();
+            assert!(bed.report.at_rest, "{extra}: {:?}", bed.report);
+            assert_eq!(bed.world.laws.grain.friction, 0.5, "{extra}");
+            let h = spec.bed.height;
+            assert!(
+                (bed.report.fill_height_m - h).abs() < 1.5 * FILL_TOLERANCE * h,
+                "{extra}: {:?}",
+                bed.report
+            );
+            bed.report
+        };
+        let poured = build("");
+        let dense = build("preparation = \"dense\"");
+        let between = build("preparation_friction = 0.1");
+        assert_eq!(dense.preparation, "dense");
+        assert_eq!(between.preparation_friction, Some(0.1));
+        let (p, b, d) = (
+            poured.solid_fraction,
+            between.solid_fraction,
+            dense.solid_fraction,
+        );
+        assert!(d > p + 0.025, "dense {d} vs poured {p}");
+        assert!(p < b && b < d, "poured {p} < mu 0.1 {b} < dense {d}");
+        assert!(dense.grains > poured.grains);
+        // friction in the pour lets the walls carry more of the weight (Janssen)
+        assert!(
+            poured.wall_weight_share > dense.wall_weight_share,
+            "{} vs {}",
+            poured.wall_weight_share,
+            dense.wall_weight_share
+        );
+    }
+
+    /// A settled bed stays settled: left alone for 20,000 more steps after a trip through
+    /// bytes (the bed cache), it does the same to the bit as the bed that never left memory,
+    /// gains no energy, and barely moves: a grain or two at the poured surface creep by half
+    /// a skin (2 rebuilds measured); the kinetic energy left (8e-7 of E_pot) is mostly grains
+    /// spinning about their contact normals, which Hertz–Mindlin does not resist.
     #[test]
     fn a_settled_bed_stays_at_rest() {
         let bed = crate::dem::testbed::small_bed();
         let mut bytes = Vec::new();
         bed.write_to(&mut bytes).unwrap();
         let mut w = Bed::read_from(&mut bytes.as_slice()).unwrap().world;
+        let mut original = bed.world.clone();
         let pe = w.grains.potential_energy(GRAVITY);
+        let ke0 = w.grains.kinetic_energy();
         let rebuilds = w.rebuilds;
         w.run(20_000);
+        original.run(20_000);
+        assert_eq!(w.grains, original.grains, "the cache changed the bed");
         let ke = w.grains.kinetic_energy();
         assert!(ke < REST * pe, "KE/PE = {} after 20,000 steps", ke / pe);
-        assert_eq!(w.rebuilds, rebuilds, "grains moved half a skin");
+        assert!(ke <= 1.01 * ke0, "KE grew from {ke0} to {ke} J");
+        assert!(
+            w.rebuilds - rebuilds <= 3,
+            "{} rebuilds",
+            w.rebuilds - rebuilds
+        );
     }
 
-    /// The floor carries the weight of a shallow bed within 1%. Side walls with friction take
-    /// a share that grows with height over width (Janssen): 1.3% in the 30 × 30 × 20 mm test
-    /// bed, so this check uses a bed 3.5 times wider than deep.
+    /// Janssen: side walls with friction carry part of the weight, a share that grows with
+    /// the bed's height over its width. With the wall friction μ_w fully mobilised, the
+    /// stress ratio K = σ_h / σ_v, and the section's area A and perimeter P, the floor
+    /// carries
+    ///
+    /// ```text
+    ///   S(H) = (A / (P c H)) (1 − exp(−P c H / A)),   c = μ_w K
+    /// ```
+    ///
+    /// of the weight of a bed of height H: the least the floor can carry while the walls'
+    /// friction holds (K ≤ 1 outside passive failure). A poured bed mobilises its wall friction
+    /// only in part: measured here, a tall bed (H = 1.7 W) puts 11% of its weight on the walls
+    /// (an effective c = 0.036, a seventh of μ_w K₀ with Jaky's K₀ = 1 − sin 30°), a squat one
+    /// (H = W/3) none (−0.3%, the elastic residue of settling), where full mobilisation with
+    /// K₀ would give 52% and 15%. So: each floor share lies between Janssen's bound at K = 1
+    /// and the whole weight, and the walls carry more of a taller bed.
     #[test]
-    fn floor_carries_the_weight_of_a_shallow_bed() {
-        let spec = RunSpec::from_toml(
-            "[bed]\nwidth = 0.056\nlength = 0.056\nheight = 0.016\nseed = 4\n\
-             [intruder]\nradius = 0.0045\nheight = 0.008\n",
-        )
-        .unwrap();
-        let bed = BedBuilder::new(&spec).build();
-        let w = &bed.world;
-        assert!(bed.report.at_rest);
-        let weight: f64 = w.grains.mass.iter().sum::<f64>() * GRAVITY;
-        let floor = -w.wall_force(0).z; // the floor's support = −(the grains' push on it)
+    fn the_floor_carries_the_janssen_share_of_the_weight() {
+        let floor_share = |w: f64, h: f64| {
+            let spec = RunSpec::from_toml(&format!(
+                "[bed]\nwidth = {w}\nlength = {w}\nheight = {h}\nseed = 4\n\
+                 [intruder]\nradius = 0.0045\nheight = 0.008\n"
+            ))
+            .unwrap();
+            let bed = BedBuilder::new(&spec).build();
+            assert!(bed.report.at_rest, "{:?}", bed.report);
+            let weight: f64 = bed.world.grains.mass.iter().sum::<f64>() * GRAVITY;
+            // the floor's support = −(the grains' push on it)
+            (
+                -bed.world.wall_force(0).z / weight,
+                bed.report.fill_height_m,
+            )
+        };
+        let janssen = |w: f64, h: f64, c: f64| {
+            let x = 4.0 * c * h / w; // P/A = 4/W for a square
+            (1.0 - (-x).exp()) / x
+        };
+        let mu_w = 0.5;
+        let (tall_w, squat_w) = (0.026, 0.052);
+        let (tall, tall_h) = floor_share(tall_w, 0.044);
+        let (squat, squat_h) = floor_share(squat_w, 0.017);
+        for (name, share, w, h) in [
+            ("tall", tall, tall_w, tall_h),
+            ("squat", squat, squat_w, squat_h),
+        ] {
+            let bound = janssen(w, h, mu_w * 1.0);
+            eprintln!("Janssen: {name} bed floor share {share:.4}, bound at K = 1: {bound:.4}");
+            assert!(
+                share >= bound && share <= 1.005,
+                "{name} bed: floor carries {share} of the weight, Janssen's bound {bound}"
+            );
+        }
         assert!(
-            (floor - weight).abs() < 0.01 * weight,
-            "floor {floor} N, weight {weight} N"
+            1.0 - tall > 0.03,
+            "the tall bed's walls carry {}",
+            1.0 - tall
         );
+        assert!(squat > tall, "tall {tall}, squat {squat}");
     }
 
     #[test]
@@ -494,7 +942,8 @@ mod tests {
         let a = RunSpec::from_toml("[intruder]\nradius = 0.01\n").unwrap();
         let b = RunSpec::from_toml("[intruder]\nradius = 0.02\n").unwrap();
         let c = RunSpec::from_toml("[material]\nfriction_pp = 0.3\n").unwrap();
-        assert_eq!(bed_key(&a), bed_key(&b));
-        assert_ne!(bed_key(&a), bed_key(&c));
+        assert_eq!(bed_key(&a, None), bed_key(&b, None));
+        assert_ne!(bed_key(&a, None), bed_key(&c, None));
+        assert_ne!(bed_key(&a, None), bed_key(&a, Some("ab")));
     }
 }

@@ -558,4 +558,252 @@ mod validation {
             "{accel} vs {theory}"
         );
     }
+
+    /// A sphere on a slope (gravity tilted by θ), rotation free, starting at rest at its
+    /// static overlap: returns the world and θ.
+    fn rolling_on_slope(tan_theta: f64, mu: f64) -> (World, f64) {
+        let theta = tan_theta.atan();
+        let gravity = 9.81;
+        let mut g = Grains::default();
+        let m = RHO * 4.0 / 3.0 * std::f64::consts::PI * R.powi(3);
+        let e_star = E / (2.0 * (1.0 - NU * NU));
+        let rest = (3.0 * m * gravity * theta.cos() / (4.0 * e_star * R.sqrt())).powf(2.0 / 3.0);
+        g.push(Vec3::new(0.0, 0.0, R - rest), R, RHO);
+        let dt = 0.2 * t_max();
+        let w = World::new(
+            g,
+            floor(),
+            Vec3::new(gravity * theta.sin(), 0.0, -gravity * theta.cos()),
+            dt,
+            laws(beta_liggghts(0.5), mu),
+            1e-4,
+        );
+        (w, theta)
+    }
+
+    /// Acceleration of the centre along the slope (m/s²) between 10 and 30 ms, and the
+    /// final speed (m/s) and spin about y (rad/s).
+    fn roll(w: &mut World) -> (f64, f64, f64) {
+        w.run((0.01 / w.dt) as u64);
+        let (t1, v1) = (w.steps as f64 * w.dt, w.grains.vel[0].x);
+        w.run((0.02 / w.dt) as u64);
+        let (t2, v2) = (w.steps as f64 * w.dt, w.grains.vel[0].x);
+        ((v2 - v1) / (t2 - t1), v2, w.grains.omega[0].y)
+    }
+
+    /// Rolling without slip below tan θ = 3.5 μ: a = (5/7) g sin θ (the moment of inertia
+    /// 2/5 m R² and the lever arm R take 2/7 of the pull) and ω = v / R. The torque, the
+    /// lever arm and I all enter; every other slope test locks the rotation.
+    #[test]
+    fn a_sphere_rolls_down_a_slope_at_five_sevenths_g_sin_theta() {
+        let mu = 0.5;
+        let (mut w, theta) = rolling_on_slope(0.5 * 3.5 * mu, mu);
+        let (a, v, omega) = roll(&mut w);
+        let theory = 5.0 / 7.0 * 9.81 * theta.sin();
+        assert!((a - theory).abs() / theory < 0.01, "{a} vs {theory}");
+        // rolling: the contact point v + ω × (−R ẑ) is at rest, so ω_y R = v
+        assert!(
+            (omega * R - v).abs() / v < 0.01,
+            "ω R = {}, v = {v}",
+            omega * R
+        );
+    }
+
+    /// Above tan θ = 3.5 μ the sphere slides while it rolls: a = g (sin θ − μ cos θ), and
+    /// the spin grows at 5 μ g cos θ / (2 R).
+    #[test]
+    fn a_sphere_slides_down_a_steep_slope_at_the_coulomb_rate() {
+        let mu = 0.2;
+        let (mut w, theta) = rolling_on_slope(1.5 * 3.5 * mu, mu);
+        let (a, v, omega) = roll(&mut w);
+        let g = 9.81;
+        let theory = g * (theta.sin() - mu * theta.cos());
+        assert!((a - theory).abs() / theory < 0.01, "{a} vs {theory}");
+        assert!(
+            omega * R < 0.9 * v,
+            "slipping: ω R = {} < v = {v}",
+            omega * R
+        );
+        let t = w.steps as f64 * w.dt;
+        let spin = 2.5 * mu * g * theta.cos() / R * t;
+        assert!((omega - spin).abs() / spin < 0.02, "ω {omega} vs {spin}");
+    }
+
+    /// Zero crossings of a signal sampled every `dt`: the mean period, s.
+    fn period(signal: &[f64], dt: f64) -> f64 {
+        let crossings: Vec<usize> = (1..signal.len())
+            .filter(|&k| signal[k - 1] < 0.0 && signal[k] >= 0.0)
+            .collect();
+        assert!(crossings.len() >= 3, "{} crossings", crossings.len());
+        (crossings[crossings.len() - 1] - crossings[0]) as f64 * dt / (crossings.len() - 1) as f64
+    }
+
+    /// Mindlin's G*: a grain resting on the floor, undamped, rotation locked, oscillates
+    /// tangentially at √(S_t / S_n) = √(4 G*/E*) = √(2(1−ν)/(2−ν)) of its normal frequency,
+    /// 0.9075 at ν = 0.3. The paper's G* would give another ratio.
+    #[test]
+    fn tangential_over_normal_frequency_is_mindlins() {
+        let oscillate = |kick: Vec3| {
+            let mut g = Grains::default();
+            let m = RHO * 4.0 / 3.0 * std::f64::consts::PI * R.powi(3);
+            let e_star = E / (2.0 * (1.0 - NU * NU));
+            let rest = (3.0 * m * 9.81 / (4.0 * e_star * R.sqrt())).powf(2.0 / 3.0);
+            g.push(Vec3::new(0.0, 0.0, R - rest), R, RHO);
+            g.inv_inertia[0] = 0.0;
+            g.vel[0] = kick;
+            let dt = 0.02 * t_max();
+            let mut w = World::new(
+                g,
+                floor(),
+                Vec3::new(0.0, 0.0, -9.81),
+                dt,
+                laws(0.0, 10.0),
+                1e-4,
+            );
+            let mut trace = Vec::new();
+            for _ in 0..40_000 {
+                w.step();
+                let v = w.grains.vel[0];
+                trace.push(if kick.x != 0.0 { v.x } else { v.z });
+            }
+            period(&trace, dt)
+        };
+        let normal = oscillate(Vec3::new(0.0, 0.0, 1e-4));
+        let tangential = oscillate(Vec3::new(1e-4, 0.0, 0.0));
+        let ratio = normal / tangential; // frequency ratio t/n
+        let theory = (2.0 * (1.0 - NU) / (2.0 - NU)).sqrt();
+        assert!((theory - 0.9075).abs() < 1e-4);
+        assert!((ratio - theory).abs() < 0.005, "{ratio} vs {theory}");
+    }
+
+    /// An oblique impact that slides throughout (Chung & Ooi 2011, test 6 regime), with e the
+    /// rebound measured in the same impact; returns Δv_t / (μ (1 + e) v_n) and the spin
+    /// check I Δω / (R m Δv_t).
+    fn sliding_impact(restitution: f64) -> (f64, f64) {
+        let (vn, vt, mu) = (0.2, 2.0, 0.3);
+        let mut g = Grains::default();
+        g.push(Vec3::new(0.0, 0.0, R + 1e-6), R, RHO);
+        g.vel[0] = Vec3::new(vt, 0.0, -vn);
+        let dt = 0.01 * t_max();
+        let beta = if restitution == 1.0 {
+            0.0
+        } else {
+            beta_exact(restitution)
+        };
+        let mut w = World::new(g, floor(), Vec3::ZERO, dt, laws(beta, mu), 1e-4);
+        let mut touched = false;
+        for _ in 0..1_000_000 {
+            w.step();
+            let in_contact = w.grains.pos[0].z < R;
+            touched |= in_contact;
+            if touched && !in_contact {
+                break;
+            }
+        }
+        assert!(touched);
+        let v = w.grains.vel[0];
+        let e = v.z / vn;
+        assert!((e - restitution).abs() < 0.01, "rebound {e}");
+        let dvt = vt - v.x;
+        // I Δω = R × impulse: Δω_y = (5/2) Δv_t / R
+        let spin = w.grains.omega[0].y / (2.5 * dvt / R);
+        (dvt / (mu * (1.0 + e) * vn), spin)
+    }
+
+    /// Sliding throughout, the tangential impulse is μ times the normal one, so the centre's
+    /// tangential velocity changes by Δv_t = μ (1 + e) v_n. Exact for an elastic impact; with
+    /// damping, the normal force of this law (LIGGGHTS' `hertz` without `limitForce`) turns
+    /// attractive just before separation, and Coulomb's μ |F_n| then adds twice that
+    /// impulse: +1.6% at e = 0.9, +15% at e = 0.5 (measured), so those are bounded, not equal.
+    #[test]
+    fn a_sliding_oblique_impact_loses_mu_one_plus_e_vn() {
+        let (elastic, spin) = sliding_impact(1.0);
+        assert!((elastic - 1.0).abs() < 0.005, "e = 1: {elastic}");
+        assert!((spin - 1.0).abs() < 0.005, "spin {spin}");
+        let (e09, _) = sliding_impact(0.9);
+        assert!((1.0..1.03).contains(&e09), "e = 0.9: {e09}");
+        let (e05, _) = sliding_impact(0.5);
+        assert!((1.0..1.2).contains(&e05) && e05 > e09, "e = 0.5: {e05}");
+    }
+
+    /// With e = 1 and μ = 0 nothing dissipates: in a closed box without gravity, the kinetic
+    /// energy plus the Hertz elastic energy (8/15) E* √R* δ^{5/2} of every contact stays
+    /// constant over thousands of collisions.
+    #[test]
+    fn energy_is_conserved_with_e_one_and_no_friction() {
+        let side = 0.012;
+        let mut walls = Vec::new();
+        for axis in 0..3 {
+            for sign in [-1.0, 1.0] {
+                let mut n = [0.0; 3];
+                n[axis] = -sign;
+                let mut p = [0.0; 3];
+                p[axis] = 0.5 * side * sign;
+                walls.push(Wall {
+                    point: Vec3::new(p[0], p[1], p[2]),
+                    normal: Vec3::new(n[0], n[1], n[2]),
+                });
+            }
+        }
+        let mut g = Grains::default();
+        let mut rng = crate::dem::bed::SplitMix64::new(11);
+        for ix in 0..3 {
+            for iy in 0..3 {
+                for iz in 0..3 {
+                    let c = |i: i32| (i as f64 - 1.0) * 0.0038;
+                    g.push(Vec3::new(c(ix), c(iy), c(iz)), R, RHO);
+                    let k = g.len() - 1;
+                    g.vel[k] = Vec3::new(
+                        rng.next_f64() - 0.5,
+                        rng.next_f64() - 0.5,
+                        rng.next_f64() - 0.5,
+                    ) * 0.4;
+                }
+            }
+        }
+        let dt = 0.1 * t_max();
+        let mut w = World::new(g, walls.clone(), Vec3::ZERO, dt, laws(0.0, 0.0), 2e-4);
+        let e_star = E / (2.0 * (1.0 - NU * NU));
+        let energy = |w: &World| {
+            let gr = &w.grains;
+            let mut elastic = 0.0;
+            for a in 0..gr.len() {
+                for b in 0..a {
+                    let d = 2.0 * R - (gr.pos[a] - gr.pos[b]).norm();
+                    if d > 0.0 {
+                        elastic += 8.0 / 15.0 * e_star * (0.5 * R).sqrt() * d.powf(2.5);
+                    }
+                }
+                for wall in &walls {
+                    let d = R - (gr.pos[a] - wall.point).dot(wall.normal);
+                    if d > 0.0 {
+                        elastic += 8.0 / 15.0 * e_star * R.sqrt() * d.powf(2.5);
+                    }
+                }
+            }
+            gr.kinetic_energy() + elastic
+        };
+        let by_id = |w: &World| {
+            let mut v = vec![Vec3::ZERO; w.grains.len()];
+            for (k, &id) in w.grains.id.iter().enumerate() {
+                v[id as usize] = w.grains.vel[k];
+            }
+            v
+        };
+        let v_start = by_id(&w);
+        let e0 = energy(&w);
+        let mut worst: f64 = 0.0;
+        for _ in 0..40 {
+            w.run(1000);
+            worst = worst.max((energy(&w) - e0).abs() / e0);
+        }
+        // collisions did happen: most grains changed velocity
+        let changed = v_start
+            .iter()
+            .zip(by_id(&w))
+            .filter(|(a, b)| (**a - *b).norm() > 0.1 * a.norm())
+            .count();
+        assert!(changed > 20, "only {changed} of 27 grains collided");
+        assert!(worst < 2e-3, "energy drifted by {worst:e} of {e0:e} J");
+    }
 }

@@ -13,7 +13,8 @@
 //!
 //! Faces (DESIGN.md protocol, step 4): q strictly inside P on the bottom plane → bottom face;
 //! q on the side → lateral face with the horizontal face normal n_h/|n_h|; on the bottom
-//! rim the contact goes to the face whose normal is nearer to n: bottom when −n_z ≥ |n_h|.
+//! rim the contact goes to the face whose normal is nearer to n: bottom when −n_z ≥ |n_h|
+//! (and is flagged `rim`, so that the rim's share can be reported apart).
 //! Contacts on the top face (a buried intruder) count in the total force only.
 
 use super::contact::Touch;
@@ -135,6 +136,10 @@ pub struct PrismTouch {
     pub face: Face,
     /// Outward unit normal of the face the contact is on (horizontal for lateral contacts).
     pub face_normal: Vec3,
+    /// Whether the grain touches the bottom rim (the edge between the bottom and the side
+    /// faces: centre below the bottom, outside the section); `face` then says which face
+    /// the nearer-normal rule gave it.
+    pub rim: bool,
 }
 
 /// Geometry: a sphere (centre m, radius m) against the prism `section` × [z_bottom, z_top].
@@ -175,6 +180,7 @@ pub fn sphere_prism(
             },
             face,
             face_normal: normal,
+            rim: false,
         });
     }
     let dist = d2.sqrt();
@@ -189,6 +195,7 @@ pub fn sphere_prism(
         touch,
         face: Face::Lateral,
         face_normal: horizontal * (1.0 / h_len),
+        rim: false,
     };
     let face = if inside {
         if centre.z < z_bottom {
@@ -196,29 +203,37 @@ pub fn sphere_prism(
                 touch,
                 face: Face::Bottom,
                 face_normal: DOWN,
+                rim: false,
             }
         } else {
             PrismTouch {
                 touch,
                 face: Face::Top,
                 face_normal: UP,
+                rim: false,
             }
         }
     } else if centre.z < z_bottom {
-        if -normal.z >= h_len {
+        let on_rim = if -normal.z >= h_len {
             PrismTouch {
                 touch,
                 face: Face::Bottom,
                 face_normal: DOWN,
+                rim: false,
             }
         } else {
             lateral(touch)
+        };
+        PrismTouch {
+            rim: true,
+            ..on_rim
         }
     } else if centre.z > z_top {
         PrismTouch {
             touch,
             face: Face::Top,
             face_normal: UP,
+            rim: false,
         }
     } else {
         lateral(touch)

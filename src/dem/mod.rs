@@ -17,6 +17,7 @@ pub mod grains;
 pub mod intruder;
 pub mod lanes;
 pub mod neighbors;
+pub mod packing;
 pub mod penetration;
 pub mod sweep;
 #[cfg(test)]
@@ -30,7 +31,7 @@ use world::Laws;
 
 /// Version of the solver's physics and protocol. Results and cached beds carry it; bump it
 /// whenever a change can alter a curve.
-pub const SOLVER_VERSION: &str = "demsweep-dem-5";
+pub const SOLVER_VERSION: &str = "demsweep-dem-6";
 
 /// Gravitational acceleration magnitude, m/s² (acting in −z).
 pub const GRAVITY: f64 = 9.81;

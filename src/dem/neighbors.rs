@@ -75,12 +75,14 @@ pub struct BodyOut {
     pub force: Vec3,
     /// n × F_t, N.
     pub cross: Vec3,
-    /// Outward unit normal of the intruder face touched (intruder contacts only).
-    pub face_normal: Vec3,
+    /// Unit contact normal, from the body to the grain, m/m.
+    pub normal: Vec3,
     /// Whether the contact is closed.
     pub touching: bool,
     /// The intruder face touched (intruder contacts only).
     pub face: Option<Face>,
+    /// Whether the contact is on the intruder's bottom rim.
+    pub rim: bool,
 }
 
 /// Half neighbour list of grain pairs, in CSR form by the lower index.

@@ -28,7 +28,7 @@ pub const QUASISTATIC_LIMIT: f64 = 1e-3;
 struct Window {
     steps: u64,
     depth: f64,
-    load: [f64; 5],
+    load: [f64; 6],
 }
 
 impl Window {
@@ -41,6 +41,7 @@ impl Window {
             l.f_lat_tangential,
             l.f_lateral_z,
             l.f_total_z,
+            l.f_rim_z,
         ];
         for (a, b) in self.load.iter_mut().zip(v) {
             *a += b;
@@ -56,6 +57,7 @@ impl Window {
             f_lat_tangential_n: self.load[2] * k,
             f_lateral_z_n: self.load[3] * k,
             f_total_z_n: self.load[4] * k,
+            f_rim_z_n: self.load[5] * k,
         }
     }
 }
@@ -384,5 +386,76 @@ mod tests {
         }
         let m = p.metrics();
         assert!(m.inertial_warning, "v = 0.1 m/s is not quasistatic");
+    }
+
+    /// Newton for the whole bed during a slow penetration: the floor and the side walls
+    /// hold up the grains' weight plus the intruder's push, F_walls = W + F_intruder,z, to
+    /// the bed's inertia (averaged over 2 mm of travel, 1%).
+    #[test]
+    fn walls_and_floor_carry_the_weight_plus_the_intruder_load() {
+        let spec = small_spec()
+            .with_raw(|r| r.intruder.velocity = 0.02)
+            .unwrap();
+        let mut p = Penetration::new(&spec, small_bed().clone());
+        let weight: f64 = p.world.grains.mass.iter().sum::<f64>() * GRAVITY;
+        // start once the bottom is 2 mm deep
+        while p.depth() < 0.002 {
+            p.advance(200);
+        }
+        let (mut support, mut pushed, mut n) = (0.0, 0.0, 0.0);
+        let steps = (0.002 / (spec.intruder.velocity * p.world.dt)) as u64;
+        for _ in 0..steps {
+            p.advance(1);
+            let w = p.world();
+            support += (0..w.walls.len()).map(|k| -w.wall_force(k).z).sum::<f64>();
+            pushed += w.load.f_total_z;
+            n += 1.0;
+        }
+        let (support, pushed) = (support / n, pushed / n);
+        assert!(pushed > 0.1 * weight, "the intruder pushes: {pushed} N");
+        let expected = weight + pushed;
+        assert!(
+            (support - expected).abs() < 0.01 * expected,
+            "walls {support} N vs weight {weight} N + intruder {pushed} N"
+        );
+    }
+
+    /// Mean lateral normal and tangential loads over the buried part of a run, N.
+    fn lateral_loads(intruder_friction: f64) -> (f64, f64) {
+        let spec = small_spec()
+            .with_raw(|r| r.intruder.friction = intruder_friction)
+            .unwrap();
+        let mut p = Penetration::new(&spec, small_bed().clone());
+        while !p.is_done() {
+            p.advance(5000);
+        }
+        let deep: Vec<_> = p
+            .curve()
+            .samples
+            .iter()
+            .filter(|s| s.depth_m > 0.004)
+            .collect();
+        let n = deep.len() as f64;
+        (
+            deep.iter().map(|s| s.f_lat_normal_n).sum::<f64>() / n,
+            deep.iter().map(|s| s.f_lat_tangential_n).sum::<f64>() / n,
+        )
+    }
+
+    /// A frictionless intruder feels no tangential force on its sides; with μ_pc = 0.5 the
+    /// tangential load rises, bounded by Coulomb (Σ|F_t| ≤ μ Σ|F_n|, to the damping).
+    #[test]
+    fn lateral_tangential_force_vanishes_without_intruder_friction() {
+        let (normal0, tangential0) = lateral_loads(0.0);
+        assert!(normal0 > 0.0);
+        eprintln!("mu_pc 0: normal {normal0} N, tangential {tangential0} N");
+        assert!(
+            tangential0 <= 0.02 * normal0,
+            "{tangential0} N with μ_pc = 0"
+        );
+        let (normal, tangential) = lateral_loads(0.5);
+        let ratio = tangential / normal;
+        eprintln!("mu_pc 0.5: normal {normal} N, tangential {tangential} N");
+        assert!(ratio > 0.1 && ratio <= 0.5 * 1.05, "F_t/F_n = {ratio}");
     }
 }

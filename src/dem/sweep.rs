@@ -948,7 +948,7 @@ fn body_contact(
     xi: &mut Vec3,
 ) -> BodyOut {
     let laws = ctx.laws;
-    let (touch, law, v_body, face, face_normal) = if body == INTRUDER {
+    let (touch, law, v_body, face, rim) = if body == INTRUDER {
         let Some(intr) = ctx.intruder else {
             *xi = Vec3::ZERO;
             return BodyOut::default();
@@ -959,7 +959,7 @@ fn body_contact(
                 &laws.intruder,
                 intr.velocity(),
                 Some(t.face),
-                t.face_normal,
+                t.rim,
             ),
             None => {
                 *xi = Vec3::ZERO;
@@ -969,7 +969,7 @@ fn body_contact(
     } else {
         let wall = ctx.walls[body as usize];
         match sphere_plane(c, r, wall.point, wall.normal) {
-            Some(t) => (t, &laws.wall, Vec3::ZERO, None, Vec3::ZERO),
+            Some(t) => (t, &laws.wall, Vec3::ZERO, None, false),
             None => {
                 *xi = Vec3::ZERO;
                 return BodyOut::default();
@@ -982,9 +982,10 @@ fn body_contact(
     BodyOut {
         force: f.force,
         cross: touch.normal.cross(f.tangential),
-        face_normal,
+        normal: touch.normal,
         touching: true,
         face,
+        rim,
     }
 }
 

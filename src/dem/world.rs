@@ -41,14 +41,18 @@ pub struct Laws {
 pub struct IntruderLoad {
     /// Vertical force on the bottom face, positive up (resisting the motion).
     pub f_bottom: f64,
-    /// Σ |F · n_face| over lateral contacts.
+    /// Σ |F · n| over lateral contacts, n the contact normal (the face normal on the side
+    /// itself, tilted at the bottom rim).
     pub f_lat_normal: f64,
-    /// Σ |F − (F · n_face) n_face| over lateral contacts.
+    /// Σ |F − (F · n) n| over lateral contacts: the friction.
     pub f_lat_tangential: f64,
     /// Vertical resultant on the side faces.
     pub f_lateral_z: f64,
     /// Vertical resultant on the whole intruder.
     pub f_total_z: f64,
+    /// Vertical resultant of the bottom-rim contacts (counted in `f_bottom` or
+    /// `f_lateral_z` by the nearer-normal rule).
+    pub f_rim_z: f64,
     /// Number of closed contacts.
     pub contacts: u32,
 }
@@ -378,12 +382,17 @@ fn intruder_load(bodies: &BodyList) -> IntruderLoad {
         let f = -o.force; // on the intruder
         load.contacts += 1;
         load.f_total_z += f.z;
+        if o.rim {
+            load.f_rim_z += f.z;
+        }
         match o.face {
             Some(Face::Bottom) => load.f_bottom += f.z,
             Some(Face::Lateral) => {
-                let fn_ = f.dot(o.face_normal);
+                // about the contact normal: the normal force and the friction (a rim
+                // contact on the lateral face has a tilted normal)
+                let fn_ = f.dot(o.normal);
                 load.f_lat_normal += fn_.abs();
-                load.f_lat_tangential += (f - o.face_normal * fn_).norm();
+                load.f_lat_tangential += (f - o.normal * fn_).norm();
                 load.f_lateral_z += f.z;
             }
             _ => {}
