@@ -389,3 +389,38 @@ pub fn read_run_dir(dir: &Path) -> Result<RunDir, RunError> {
         fit,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A bed that the time cap stopped before rest is refused with its numbers, never
+    /// penetrated.
+    #[test]
+    fn a_bed_not_at_rest_is_refused() {
+        let mut bed = crate::dem::testbed::small_bed().clone();
+        assert!(require_rest(&bed).is_ok());
+        bed.report.at_rest = false;
+        bed.report.ke_over_pe = 3.2e-4;
+        let spec = crate::dem::testbed::small_spec();
+        let opts = RunOptions {
+            checkpoint_every: None,
+            checkpoint_path: None,
+            resume: None,
+            chunk_steps: 100,
+        };
+        let mut observed = false;
+        let e = run_penetration(&spec, bed, opts, |_, _| {
+            observed = true;
+            Control::Continue
+        })
+        .err()
+        .expect("refused");
+        assert!(!observed, "a step was taken");
+        let text = e.to_string();
+        assert!(
+            text.contains("not at rest") && text.contains("3.20e-4"),
+            "{text}"
+        );
+    }
+}

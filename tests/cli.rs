@@ -112,7 +112,22 @@ fn run_writes_curve_and_run_json() {
         assert!(!run[key].is_null(), "run.json lacks {key}: {run}");
     }
     assert!(run["grains"].as_u64().unwrap() > 300);
-    assert!(run["solid_fraction"].as_f64().unwrap() >= 0.58);
+    // a poured bed (friction on while it settles); the 26 mm box's interior is only
+    // 5 grains across, so its fraction sits below a wide bed's 0.59
+    let phi = run["solid_fraction"].as_f64().unwrap();
+    assert!((0.52..0.63).contains(&phi), "phi {phi}");
+    for key in [
+        "fill_height_m",
+        "wall_weight_share",
+        "preparation",
+        "at_rest",
+    ] {
+        assert!(
+            !run["bed"][key].is_null(),
+            "run.json's bed lacks {key}: {run}"
+        );
+    }
+    assert_eq!(run["bed"]["preparation"], "poured");
     assert!(!out.join("checkpoint.bin").exists());
 
     // fit.json is written beside the curve, and `demsweep fit` gives the same analysis

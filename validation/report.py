@@ -18,7 +18,7 @@ Input layout
     code   demsweep | liggghts
 
     curve.csv  header depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,
-               f_lateral_z_n,f_total_z_n; one row per 0.25 mm window of travel;
+               f_lateral_z_n,f_total_z_n,f_rim_z_n; one row per 0.25 mm window of travel;
                depth_m = depth of the intruder's bottom face below the free
                surface z_s (m, negative before contact); forces ON the intruder
                (N, z up = resisting); `nan` is accepted anywhere.
@@ -72,6 +72,7 @@ CURVE_HEADER = [
     "f_lat_tangential_n",
     "f_lateral_z_n",
     "f_total_z_n",
+    "f_rim_z_n",
 ]
 # (lower mm, upper mm, upper bound included)
 BANDS_MM = [(0, 5, False), (5, 10, False), (10, 15, False), (15, 20, False), (20, 25, True)]
@@ -80,6 +81,7 @@ QUANTITIES = [
     ("f_bottom_n", "F_bottom"),
     ("f_lateral_z_n", "F_lateral,z"),
     ("f_total_z_n", "F_total,z"),
+    ("f_rim_z_n", "F_rim,z"),
 ]
 TOL_A = 0.05
 TOL_B = 0.10

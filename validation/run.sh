@@ -7,6 +7,7 @@
 #   validation/run.sh liggghts   only the LIGGGHTS points     (JOBS=2: two at a time)
 #   validation/run.sh demsweep   only the demsweep points     (needs the LIGGGHTS seed-1 pour
 #                                for the same-packing case a)
+#   validation/run.sh point CASE POINT   one LIGGGHTS point (e.g. b_poured seed3)
 #   validation/run.sh post       redo the LIGGGHTS points' curve.csv, meta.json and fit.json
 #   validation/run.sh report     only docs/validation.md from what is in validation/results
 #
@@ -67,7 +68,7 @@ liggghts_point() { # CASE POINT
   rm -rf "$dir"; mkdir -p "$dir"
   "$DS" export liggghts "$s" "$dir" > "$dir/export.log"
   local t0=$(date +%s)
-  if ! (cd "$dir" && ./run.sh) > "$dir/run.log" 2>&1; then
+  if ! (cd "$dir" && LATERAL_EVERY=${LATERAL_EVERY:-64} ./run.sh) > "$dir/run.log" 2>&1; then
     echo "LIGGGHTS $1/$2 failed: $dir/run.log" >&2; return 1
   fi
   liggghts_post "$1" "$2" "$(( $(date +%s) - t0 ))"
@@ -176,6 +177,12 @@ case $what in
   liggghts) run_liggghts;;
   demsweep) run_demsweep;;
   report) report;;
+  point) liggghts_point "$2" "$3";;
+  demsweep-point) demsweep_point "$2" "$3" "${4:-}";;
+  same-packing)
+    demsweep_point a_same_packing seed1 "$PWD/$R/b_poured/seed1/liggghts/settled.dump"
+    rm -rf "$R/a_same_packing/seed1/liggghts"
+    cp -r "$R/b_poured/seed1/liggghts" "$R/a_same_packing/seed1/liggghts";;
   post) for d in "$R"/*/*/liggghts; do p=${d%/liggghts}; liggghts_post "$(basename "$(dirname "$p")")" "$(basename "$p")"; done;;
   all) run_liggghts; run_demsweep; report;;
   *) echo "usage: $0 [all|liggghts|demsweep|report]" >&2; exit 2;;

@@ -927,6 +927,28 @@ mod tests {
         assert!(squat > tall, "tall {tall}, squat {squat}");
     }
 
+    /// The surface counts whole columns: a column whose centre is inside the disc counts with
+    /// all its grains (also the highest one, past the disc's edge); a column whose centre is
+    /// outside does not count, even with grains inside the disc.
+    #[test]
+    fn the_surface_counts_whole_columns() {
+        let mut g = Grains::default();
+        let c = 0.004; // column side
+                       // column (0, 0), centre (2, 2) mm, inside a 5 mm disc: a low grain inside the disc
+                       // and the column's highest grain past the disc's edge
+        g.push(Vec3::new(0.001, 0.001, 0.010), 0.001, 1500.0);
+        g.push(Vec3::new(0.0039, 0.0039, 0.020), 0.001, 1500.0);
+        // column (-1, 0), centre (−2, 2) mm: inside too
+        g.push(Vec3::new(-0.001, 0.001, 0.012), 0.001, 1500.0);
+        // column (1, 0), centre (6, 2) mm, outside the disc, with a grain inside it
+        g.push(Vec3::new(0.0042, 0.0005, 0.050), 0.001, 1500.0);
+        let z = surface_height(&g, (0.0, 0.0), Some(0.005), c);
+        assert!((z - 0.5 * (0.021 + 0.013)).abs() < 1e-12, "{z}");
+        // no disc: every column with a grain
+        let all = surface_height(&g, (0.0, 0.0), None, c);
+        assert!((all - (0.021 + 0.013 + 0.051) / 3.0).abs() < 1e-12, "{all}");
+    }
+
     #[test]
     fn bed_round_trips_through_bytes() {
         let bed = crate::dem::testbed::small_bed();
