@@ -79,6 +79,8 @@ liggghts_point() { # CASE POINT
 # script), meta.json and fit.json of a finished LIGGGHTS point
 liggghts_post() {
   local s=$R/$1/$2/spec.toml dir=$R/$1/$2/liggghts
+  # the decks are not kept with the results: write them again for NOUT
+  [ -f "$dir/run.sh" ] || "$DS" export liggghts "$s" "$dir" > /dev/null
   local zs; zs=$(sed -n 's/^zs_m=//p' "$dir/bed.txt")
   local nout; nout=$(sed -n 's/^NOUT=//p' "$dir/run.sh")
   if [ -f "$dir/lateral_contacts.dump" ]; then
