@@ -600,13 +600,16 @@ impl BedBuilder {
         let timed_out = self.phase_steps >= self.max_phase_steps;
         let rest = self.ke_over_pe < REST;
         match self.phase {
-            Phase::Preparation if self.two_phase() => {
-                if self.ke_over_pe < PHASE1_REST || timed_out {
-                    self.world.set_laws(self.laws);
-                    self.phase = Phase::Final;
-                    self.phase_steps = 0;
-                }
+            // with another preparation friction, the spec's takes over once the pour is
+            // nearly still (a two-phase bed never meets `rest` before this)
+            Phase::Preparation
+                if self.two_phase() && (self.ke_over_pe < PHASE1_REST || timed_out) =>
+            {
+                self.world.set_laws(self.laws);
+                self.phase = Phase::Final;
+                self.phase_steps = 0;
             }
+            Phase::Preparation if self.two_phase() => {}
             Phase::Preparation | Phase::Final if rest || timed_out => self.end_settling(rest),
             _ => {}
         }

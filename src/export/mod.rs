@@ -106,7 +106,12 @@ pub fn intruder_stl(spec: &RunSpec) -> [ExportFile; 3] {
 
 /// The smallest prime ≥ n (LIGGGHTS wants prime seeds above 10,000).
 fn prime_at_least(n: u64) -> u64 {
-    let is_prime = |m: u64| m >= 2 && (2..).take_while(|d| d * d <= m).all(|d| m % d != 0);
+    let is_prime = |m: u64| {
+        m >= 2
+            && (2..)
+                .take_while(|d| d * d <= m)
+                .all(|d| !m.is_multiple_of(d))
+    };
     (n..).find(|&m| is_prime(m)).unwrap_or(n)
 }
 
