@@ -513,23 +513,8 @@ mod validation {
 
     /// A grain with its rotation locked on a floor, gravity tilted by θ with tan θ = ratio μ.
     fn on_slope(ratio: f64, mu: f64) -> (World, f64) {
-        let theta = (ratio * mu).atan();
-        let gravity = 9.81;
-        let mut g = Grains::default();
-        let m = RHO * 4.0 / 3.0 * std::f64::consts::PI * R.powi(3);
-        let e_star = E / (2.0 * (1.0 - NU * NU));
-        let rest = (3.0 * m * gravity * theta.cos() / (4.0 * e_star * R.sqrt())).powf(2.0 / 3.0);
-        g.push(Vec3::new(0.0, 0.0, R - rest), R, RHO);
-        g.inv_inertia[0] = 0.0;
-        let dt = 0.2 * t_max();
-        let w = World::new(
-            g,
-            floor(),
-            Vec3::new(gravity * theta.sin(), 0.0, -gravity * theta.cos()),
-            dt,
-            laws(beta_liggghts(0.5), mu),
-            1e-4,
-        );
+        let (mut w, theta) = rolling_on_slope(ratio * mu, mu);
+        w.grains.inv_inertia[0] = 0.0;
         (w, theta)
     }
 
