@@ -414,7 +414,7 @@ fn cmd_export(command: ExportCommand) -> Result<()> {
         ExportCommand::Bed { spec, out, cache } => {
             let spec = read_spec(&spec)?;
             let (bed, _, _) = settled_bed(&spec, &cache.cache(), false)?;
-            let packing = Packing::of_grains(&bed.world.grains);
+            let packing = Packing::of_grains(&bed.world.grains_in_box());
             let b = &spec.bed;
             let lo = Vec3::new(-0.5 * b.width, -0.5 * b.length, 0.0);
             let top = packing
@@ -458,7 +458,7 @@ fn cmd_export(command: ExportCommand) -> Result<()> {
             let packing = bed
                 .as_ref()
                 .filter(|_| with_bed)
-                .map(|b| Packing::of_grains(&b.world.grains));
+                .map(|b| Packing::of_grains(&b.world.grains_in_box()));
             let files = demsweep::export::liggghts_decks(&spec, packing.as_ref(), grains);
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             for f in &files {

@@ -86,6 +86,17 @@ pub struct RawBed {
     /// What is done with `packing` (default "settle"): "settle" (settled under the spec's
     /// laws until at rest) or "check" (relaxed briefly; refused unless it is at rest).
     pub packing_mode: String,
+    /// The side boundaries (default "walls"): "walls" (four frictional walls at x = ±W/2,
+    /// y = ±L/2) or "periodic" (x and y wrap with periods W and L: a bed without side walls,
+    /// as a slice of an infinitely wide one). The floor is a wall either way.
+    #[serde(skip_serializing_if = "is_walls")]
+    pub lateral: String,
+}
+
+/// Whether a `bed.lateral` is the default (kept out of the canonical JSON, so that specs
+/// written before the field existed keep their hash).
+fn is_walls(lateral: &str) -> bool {
+    lateral == "walls"
 }
 
 impl Default for RawBed {
@@ -101,6 +112,7 @@ impl Default for RawBed {
             preparation_friction: None,
             packing: None,
             packing_mode: "settle".into(),
+            lateral: "walls".into(),
         }
     }
 }
@@ -259,6 +271,15 @@ pub enum PackingMode {
     Check,
 }
 
+/// The side boundaries of the bed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Lateral {
+    /// Four plane walls with the grain–wall friction.
+    Walls,
+    /// x and y wrap with periods `width` and `length` (no side walls).
+    Periodic,
+}
+
 /// The container and grains, validated.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BedSpec {
@@ -269,6 +290,7 @@ pub struct BedSpec {
     pub d_max: f64,
     pub seed: u64,
     pub preparation: Preparation,
+    pub lateral: Lateral,
 }
 
 impl BedSpec {
@@ -390,6 +412,16 @@ impl RunSpec {
                 friction_pp: Friction::ZERO,
                 friction_pw: Friction::ZERO,
             },
+            lateral: match b.lateral.as_str() {
+                "walls" => Lateral::Walls,
+                "periodic" => Lateral::Periodic,
+                other => {
+                    return Err(SpecError::rule(
+                        "bed.lateral",
+                        format!("must be \"walls\" or \"periodic\", not {other:?}"),
+                    ))
+                }
+            },
         };
         if bed.d_min > bed.d_max {
             return Err(SpecError::rule(
@@ -451,21 +483,23 @@ impl RunSpec {
         };
         let (hx, hy) = intruder.half_extents();
         let clearance = 2.0 * bed.d_max;
-        if hx + clearance > 0.5 * bed.width {
-            return Err(SpecError::rule(
-                "intruder.radius",
-                format!(
-                    "the intruder (half-width {hx:.4} m in x) must fit in bed.width with 2 d_max of clearance on each side"
-                ),
-            ));
-        }
-        if hy + clearance > 0.5 * bed.length {
-            return Err(SpecError::rule(
-                "intruder.radius",
-                format!(
-                    "the intruder (half-width {hy:.4} m in y) must fit in bed.length with 2 d_max of clearance on each side"
-                ),
-            ));
+        for (axis, half, extent, field) in [
+            ("x", hx, bed.width, "bed.width"),
+            ("y", hy, bed.length, "bed.length"),
+        ] {
+            if half + clearance > 0.5 * extent {
+                let rule = match bed.lateral {
+                    Lateral::Walls => format!(
+                        "the intruder (half-width {half:.4} m in {axis}) must fit in {field} with 2 d_max of clearance on each side"
+                    ),
+                    // the intruder and its image across the seam, each with its clearance
+                    Lateral::Periodic => format!(
+                        "with bed.lateral = \"periodic\" the intruder (half-width {half:.4} m in {axis}) would meet its own periodic image: {field} must be at least 2 (half-width + 2 d_max) = {:.4} m",
+                        2.0 * (half + clearance)
+                    ),
+                };
+                return Err(SpecError::rule("intruder.radius", rule));
+            }
         }
         if intruder.height + clearance > bed.height {
             return Err(SpecError::rule(
@@ -754,6 +788,7 @@ mod tests {
         raw.intruder.vertices = Some(vec![[0.0, 0.0]]);
         raw.bed.preparation_friction = Some(0.1);
         raw.bed.packing = Some("bed.csv".into());
+        raw.bed.lateral = "periodic".into();
         let value = serde_json::to_value(&raw).expect("serialises");
         let sections = value.as_object().expect("an object");
         let mut n = 0;
@@ -767,7 +802,33 @@ mod tests {
                 n += 1;
             }
         }
-        assert_eq!(n, 27);
+        assert_eq!(n, 28);
+    }
+
+    /// Periodic sides: parsed, kept out of the hash when left at "walls", and refused with the
+    /// field and the rule when the intruder would meet its own image.
+    #[test]
+    fn lateral_boundaries_parse_and_their_rules_name_the_field() {
+        let walls = RunSpec::from_toml("").unwrap();
+        let explicit = RunSpec::from_toml("[bed]\nlateral = \"walls\"\n").unwrap();
+        assert_eq!(walls.bed.lateral, Lateral::Walls);
+        assert_eq!(
+            walls.hash(),
+            explicit.hash(),
+            "the default keeps old hashes"
+        );
+        let periodic = RunSpec::from_toml("[bed]\nlateral = \"periodic\"\n").unwrap();
+        assert_eq!(periodic.bed.lateral, Lateral::Periodic);
+        assert_ne!(periodic.hash(), walls.hash());
+        let bad = RunSpec::from_toml("[bed]\nlateral = \"open\"\n").unwrap_err();
+        assert_eq!(bad.field(), Some("bed.lateral"));
+        // R = 10 mm, d_max = 4 mm: a period below 2 (10 + 8) = 36 mm meets the image
+        let tight = "[bed]\nwidth = 0.035\nlength = 0.08\nheight = 0.06\nlateral = \"periodic\"\n\
+                     [intruder]\nradius = 0.01\nheight = 0.025\n";
+        let e = RunSpec::from_toml(tight).unwrap_err();
+        assert_eq!(e.field(), Some("intruder.radius"));
+        assert!(e.to_string().contains("own periodic image"), "{e}");
+        assert!(RunSpec::from_toml(&tight.replace("0.035", "0.037")).is_ok());
     }
 
     fn polygon_area(v: &[[f64; 2]]) -> f64 {

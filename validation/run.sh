@@ -21,7 +21,7 @@ cd "$(dirname "$0")/.."
 what=${1:-all}
 JOBS=${JOBS:-2}
 R=validation/results
-DS=target/release/demsweep
+DS=${DS:-target/release/demsweep}   # DS=path: another demsweep binary (then NO_BUILD=1)
 export DEMSWEEP_BED_CACHE=${DEMSWEEP_BED_CACHE:-$PWD/validation/.beds}
 
 need_liggghts() {
@@ -174,7 +174,7 @@ report() {
     --radius 0.010 --height 0.025 --density 1500 --dmean 0.00325
 }
 
-cargo build --release -q
+[ -n "${NO_BUILD:-}" ] || cargo build --release -q
 case $what in
   liggghts) run_liggghts;;
   demsweep) run_demsweep;;

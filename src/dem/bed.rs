@@ -25,12 +25,12 @@
 //! the share of the weight that the side walls carry (Janssen).
 
 use super::grains::Grains;
-use super::neighbors::Wall;
+use super::neighbors::{Period, Wall};
 use super::packing::Packing;
 use super::vec3::Vec3;
 use super::world::{Laws, World};
 use super::{laws, time_step, GRAVITY, SOLVER_VERSION};
-use crate::spec::{sha256_hex, Friction, PackingMode, Preparation, RunSpec};
+use crate::spec::{sha256_hex, Friction, Lateral, PackingMode, Preparation, RunSpec};
 use serde::{Deserialize, Serialize};
 
 /// Solid fraction of the grains as inserted, before they fall (LIGGGHTS users' usual
@@ -99,7 +99,7 @@ pub struct Bed {
     pub key: String,
 }
 
-const BED_MAGIC: &[u8; 8] = b"DSBED\x00\x02\x00";
+const BED_MAGIC: &[u8; 8] = b"DSBED\x00\x03\x00";
 
 impl Bed {
     /// Serialises the bed (for the on-disk cache) into any writer, streaming, so a large bed
@@ -301,9 +301,11 @@ pub enum PackingFit {
 /// most 10% of its radius, as settled grains do).
 pub fn check_packing(spec: &RunSpec, packing: &Packing) -> Result<(), PackingFit> {
     let (hx, hy) = (0.5 * spec.bed.width, 0.5 * spec.bed.length);
+    // with periodic sides any x and y is in the box (wrapped)
+    let sides = spec.bed.lateral == Lateral::Walls;
     for (index, (&p, &r)) in packing.pos.iter().zip(&packing.radius).enumerate() {
         let slack = 0.9 * r;
-        if p.x.abs() > hx - slack || p.y.abs() > hy - slack || p.z < slack {
+        if (sides && (p.x.abs() > hx - slack || p.y.abs() > hy - slack)) || p.z < slack {
             return Err(PackingFit::Outside {
                 index,
                 x: p.x,
@@ -470,10 +472,28 @@ fn with_friction(laws: Laws, pp: Friction, pw: Friction) -> Laws {
     }
 }
 
+/// The walls and the period of the spec's container: the open box, or with periodic sides
+/// the floor alone and x, y wrapping over [−W/2, W/2) × [−L/2, L/2).
+pub fn container(spec: &RunSpec) -> (Vec<Wall>, Option<Period>) {
+    let b = &spec.bed;
+    match b.lateral {
+        Lateral::Walls => (box_walls(b.width, b.length), None),
+        Lateral::Periodic => (
+            box_walls(b.width, b.length)[..1].to_vec(),
+            Some(Period {
+                lo: [-0.5 * b.width, -0.5 * b.length],
+                len: [b.width, b.length],
+            }),
+        ),
+    }
+}
+
 fn new_world(spec: &RunSpec, grains: Grains, laws: Laws) -> World {
-    World::new(
+    let (walls, period) = container(spec);
+    World::with_period(
         grains,
-        box_walls(spec.bed.width, spec.bed.length),
+        walls,
+        period,
         Vec3::new(0.0, 0.0, -GRAVITY),
         time_step(spec),
         laws,
@@ -646,8 +666,14 @@ impl BedBuilder {
             }
             Source::Packing { start, mode } => {
                 let g = &self.world.grains;
+                let period = self.world.period;
                 let moved = (0..g.len())
-                    .map(|k| (g.pos[k] - start[g.id[k] as usize]).norm())
+                    .map(|k| {
+                        let (now, then) = (g.pos[k], start[g.id[k] as usize]);
+                        period
+                            .map_or(now - then, |p| p.separation(now, then))
+                            .norm()
+                    })
                     .fold(0.0, f64::max);
                 self.max_displacement = Some(moved);
                 self.at_rest = match mode {
@@ -667,7 +693,9 @@ impl BedBuilder {
 
     /// The settled bed (call when [`BedBuilder::advance`] returned [`Phase::Done`]).
     pub fn finish(self) -> Bed {
-        let g = &self.world.grains;
+        // with periodic sides, measured with every grain in the box
+        let in_box = self.world.period.map(|_| self.world.grains_in_box());
+        let g = in_box.as_ref().unwrap_or(&self.world.grains);
         let top = surface_height(g, (0.0, 0.0), None, self.spec.bed.d_max);
         let weight: f64 = g.mass.iter().sum::<f64>() * GRAVITY;
         let side: f64 = (1..self.world.walls.len())
@@ -960,6 +988,38 @@ mod tests {
         let back = Bed::read_from(bytes.as_slice()).unwrap();
         assert_eq!(back.world.grains, bed.world.grains);
         assert!(Bed::read_from(b"junk".as_slice()).is_none());
+    }
+
+    /// Without side walls nothing but the floor can hold the grains up: a periodic bed at
+    /// rest puts its whole weight on the floor (to its residual ringing, 0.5%).
+    #[test]
+    fn periodic_bed_at_rest_puts_its_whole_weight_on_the_floor() {
+        use crate::dem::testbed::{small_bed, small_periodic_bed};
+        let bed = small_periodic_bed();
+        assert!(bed.report.at_rest, "{:?}", bed.report);
+        assert_eq!(bed.world.walls.len(), 1, "the floor alone");
+        let weight: f64 = bed.world.grains.mass.iter().sum::<f64>() * GRAVITY;
+        let floor = -bed.world.wall_force(0).z;
+        assert!(
+            (floor - weight).abs() < 0.005 * weight,
+            "floor {floor} N, weight {weight} N"
+        );
+        assert_eq!(bed.report.wall_weight_share, 0.0);
+        // every grain in the box, the bed as dense as between walls (no wall layer)
+        let (hx, hy) = (0.015, 0.015);
+        assert!(bed
+            .world
+            .grains
+            .pos
+            .iter()
+            .all(|p| p.x >= -hx && p.x < hx && p.y >= -hy && p.y < hy));
+        let walled = small_bed();
+        assert!(
+            (bed.report.solid_fraction - walled.report.solid_fraction).abs() < 0.03,
+            "periodic {} vs walls {}",
+            bed.report.solid_fraction,
+            walled.report.solid_fraction
+        );
     }
 
     #[test]

@@ -15,6 +15,18 @@
 //!
 //! The history ξ of pair (i, j) is i's spring against j; seen from j it is −ξ. A contact's
 //! history survives a rebuild when the pair is listed again, whatever the new indices.
+//!
+//! Periodic sides ([`Period`]): x and y wrap with periods L_x, L_y. At each rebuild every
+//! grain is wrapped into the box, the grid tiles each period exactly (whole cells, at least
+//! three) and a cell's neighbourhood wraps; each listed pair keeps its image shift s, fixed
+//! until the next rebuild, so that its separation is the minimum image
+//!
+//! ```text
+//!   d = x_i − x_j + s,   s_x = −L_x round((x_i − x_j) / L_x)   (the same in y)
+//! ```
+//!
+//! The vertical axis (never periodic) is then the slowest cell index, so that a pair across
+//! a seam lies at most one horizontal slab of cells apart in memory.
 
 use super::contact::{equivalent_mass, equivalent_radius};
 use super::grains::Grains;
@@ -30,6 +42,69 @@ pub struct Wall {
     pub point: Vec3,
     /// Unit normal into the container.
     pub normal: Vec3,
+}
+
+/// Periodic side boundaries: x in [lo_x, lo_x + L_x) and y in [lo_y, lo_y + L_y) wrap.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Period {
+    /// The box's low corner in x and y, m.
+    pub lo: [f64; 2],
+    /// The periods L_x, L_y, m.
+    pub len: [f64; 2],
+}
+
+/// Image code of a pair without a shift (`Period::shifts()[NO_SHIFT]` is zero).
+pub const NO_SHIFT: u8 = 4;
+
+impl Period {
+    /// `p` with x and y brought into the box (z unchanged), m.
+    pub fn wrap(&self, p: Vec3) -> Vec3 {
+        let w = |v: f64, lo: f64, len: f64| {
+            let u = lo + (v - lo).rem_euclid(len);
+            // rem_euclid can round up to len itself
+            if u >= lo + len {
+                lo
+            } else {
+                u
+            }
+        };
+        Vec3::new(
+            w(p.x, self.lo[0], self.len[0]),
+            w(p.y, self.lo[1], self.len[1]),
+            p.z,
+        )
+    }
+
+    /// The image code of a separation `d` = x_i − x_j of two wrapped positions:
+    /// 3 (k_x + 1) + (k_y + 1) with k = round(d / L) ∈ {−1, 0, 1}.
+    pub fn image_code(&self, d: Vec3) -> u8 {
+        let k = |v: f64, len: f64| {
+            if v > 0.5 * len {
+                2u8
+            } else if v < -0.5 * len {
+                0
+            } else {
+                1
+            }
+        };
+        3 * k(d.x, self.len[0]) + k(d.y, self.len[1])
+    }
+
+    /// The shift s added to x_i − x_j for each image code, m.
+    pub fn shifts(&self) -> [Vec3; 9] {
+        let mut s = [Vec3::ZERO; 9];
+        for (c, v) in s.iter_mut().enumerate() {
+            let (kx, ky) = ((c / 3) as f64 - 1.0, (c % 3) as f64 - 1.0);
+            *v = Vec3::new(-kx * self.len[0], -ky * self.len[1], 0.0);
+        }
+        s
+    }
+
+    /// The minimum-image separation x_i − x_j of two positions anywhere, m.
+    pub fn separation(&self, xi: Vec3, xj: Vec3) -> Vec3 {
+        let d = self.wrap(xi) - self.wrap(xj);
+        d + self.shifts()[self.image_code(d) as usize]
+    }
 }
 
 /// Body index of the intruder in [`BodyList::body`]; walls are 0, 1, 2, …
@@ -94,6 +169,9 @@ pub struct PairList {
     pub partner: Vec<u32>,
     /// Tangential spring ξ of each pair (i's against j), m; zero when open.
     pub history: Vec<Vec3>,
+    /// With periodic sides, each pair's image code (see [`Period::image_code`]); empty
+    /// without.
+    pub image: Vec<u8>,
     /// Reverse index (derived from `partner`, rebuilt on load): for grain j, its slots
     /// `rev_offsets[j]..rev_offsets[j + 1]` of `out` are the pairs where it is the upper
     /// partner, ascending.
@@ -228,8 +306,11 @@ const BUILD_CHUNK: usize = 1024;
 
 struct Grid {
     origin: Vec3,
-    inv_cell: f64,
+    /// 1 / cell side per axis, 1/m.
+    inv_cell: [f64; 3],
     dims: [usize; 3],
+    /// Whether each axis wraps (x and y with periodic sides).
+    wraps: [bool; 3],
     /// The axes from the slowest-varying cell index to the fastest: the axis with the most
     /// cells first, so that a grain's upper partners (the next cells along the fastest axes)
     /// lie within the smallest slab of cells.
@@ -237,24 +318,28 @@ struct Grid {
 }
 
 impl Grid {
-    fn new(origin: Vec3, cell: f64, dims: [usize; 3]) -> Self {
+    fn new(origin: Vec3, cell: [f64; 3], dims: [usize; 3], wraps: [bool; 3]) -> Self {
         let mut axes = [0, 1, 2];
-        // most cells first; ties keep x, y, z order (a stable sort)
-        axes.sort_by_key(|&a| std::cmp::Reverse(dims[a]));
+        // most cells first, an axis that wraps never first (a pair across its seam would
+        // lie the whole bed apart in memory); ties keep x, y, z order (a stable sort)
+        axes.sort_by_key(|&a| (wraps[a], std::cmp::Reverse(dims[a])));
         Grid {
             origin,
-            inv_cell: 1.0 / cell,
+            inv_cell: cell.map(|c| 1.0 / c),
             dims,
+            wraps,
             axes,
         }
     }
 
     fn coords(&self, p: Vec3) -> [usize; 3] {
-        let c = |v: f64, o: f64, n: usize| (((v - o) * self.inv_cell) as usize).min(n - 1);
+        let c = |v: f64, o: f64, a: usize| {
+            (((v - o) * self.inv_cell[a]) as usize).min(self.dims[a] - 1)
+        };
         [
-            c(p.x, self.origin.x, self.dims[0]),
-            c(p.y, self.origin.y, self.dims[1]),
-            c(p.z, self.origin.z, self.dims[2]),
+            c(p.x, self.origin.x, 0),
+            c(p.y, self.origin.y, 1),
+            c(p.z, self.origin.z, 2),
         ]
     }
 
@@ -263,23 +348,33 @@ impl Grid {
         (c[a0] * self.dims[a1] + c[a1]) * self.dims[a2] + c[a2]
     }
 
-    /// The cells of the 3 × 3 × 3 block around cell `c` inside the grid, in ascending index.
-    fn neighbourhood(&self, c: [usize; 3]) -> impl Iterator<Item = usize> + '_ {
-        let [a0, a1, a2] = self.axes;
-        let span = move |axis: usize| {
-            let lo = c[axis].saturating_sub(1);
-            let hi = (c[axis] + 1).min(self.dims[axis] - 1);
-            lo..=hi
+    /// The cells of the 3 × 3 × 3 block around cell `c` inside the grid (across the seams
+    /// of the axes that wrap), in ascending index, each once.
+    fn neighbourhood(&self, c: [usize; 3]) -> impl Iterator<Item = usize> {
+        let span = |axis: usize| -> ([usize; 3], usize) {
+            let n = self.dims[axis];
+            if self.wraps[axis] {
+                // n >= 3 (see `rebuild`): three distinct cells
+                ([(c[axis] + n - 1) % n, c[axis], (c[axis] + 1) % n], 3)
+            } else {
+                let lo = c[axis].saturating_sub(1);
+                let hi = (c[axis] + 1).min(n - 1);
+                ([lo, lo + 1, lo + 2], hi + 1 - lo)
+            }
         };
-        span(a0).flat_map(move |u| {
-            span(a1).flat_map(move |v| {
-                span(a2).map(move |w| {
-                    let mut k = [0; 3];
-                    (k[a0], k[a1], k[a2]) = (u, v, w);
-                    self.index(k)
-                })
-            })
-        })
+        let spans = [span(0), span(1), span(2)];
+        let mut cells = [0usize; 27];
+        let mut len = 0;
+        for &x in &spans[0].0[..spans[0].1] {
+            for &y in &spans[1].0[..spans[1].1] {
+                for &z in &spans[2].0[..spans[2].1] {
+                    cells[len] = self.index([x, y, z]);
+                    len += 1;
+                }
+            }
+        }
+        cells[..len].sort_unstable();
+        cells.into_iter().take(len)
     }
 }
 
@@ -303,7 +398,8 @@ pub fn reverse_index(partner: &[u32], n: usize) -> (Vec<u32>, Vec<u32>) {
     (rev_offsets, rev_slot)
 }
 
-/// Sorts grains by cell, rebuilds both lists and carries the contact history over.
+/// Sorts grains by cell, rebuilds both lists and carries the contact history over. With a
+/// `period`, grains are first wrapped into the box and pairs are found across the seams.
 pub fn rebuild(
     grains: &mut Grains,
     pairs: &mut PairList,
@@ -311,6 +407,7 @@ pub fn rebuild(
     walls: &[Wall],
     intruder: Option<&Intruder>,
     skin: f64,
+    period: Option<&Period>,
 ) {
     let n = grains.len();
     if n == 0 {
@@ -324,6 +421,9 @@ pub fn rebuild(
             ..Default::default()
         };
         return;
+    }
+    if let Some(per) = period {
+        grains.pos.par_iter_mut().for_each(|p| *p = per.wrap(*p));
     }
     let (lo, hi) = grains
         .pos
@@ -372,7 +472,20 @@ pub fn rebuild(
         cell *= 1.5;
         dims = dims_for(cell);
     }
-    let grid = Grid::new(lo, cell, dims);
+    let mut cells = [cell; 3];
+    let mut origin = lo;
+    let mut wraps = [false; 3];
+    if let Some(per) = period {
+        // whole cells of at least `cell` across each period, at least three of them
+        for a in 0..2 {
+            let k = ((per.len[a] / cell) as usize).max(3);
+            dims[a] = k;
+            cells[a] = per.len[a] / k as f64;
+            wraps[a] = true;
+        }
+        (origin.x, origin.y) = (per.lo[0], per.lo[1]);
+    }
+    let grid = Grid::new(origin, cells, dims, wraps);
     let n_cells = dims[0] * dims[1] * dims[2];
 
     // Counting sort by cell: order[new] = old.
@@ -411,11 +524,13 @@ pub fn rebuild(
     old_pairs.run_cross = Vec::new();
     old_bodies.out = Vec::new();
     let grains_ref = &*grains;
+    let shifts = period.map_or([Vec3::ZERO; 9], |p| p.shifts());
 
     struct Chunk {
         pair_counts: Vec<u32>,
         partner: Vec<u32>,
         history: Vec<Vec3>,
+        image: Vec<u8>,
         body_counts: Vec<u32>,
         body: Vec<u8>,
         body_history: Vec<Vec3>,
@@ -429,6 +544,7 @@ pub fn rebuild(
                 // ~4.5 listed pairs per grain in a dense bed; the vectors grow if needed
                 partner: Vec::with_capacity(rows.len() * 5),
                 history: Vec::with_capacity(rows.len() * 5),
+                image: Vec::new(),
                 body_counts: Vec::with_capacity(rows.len()),
                 body: Vec::new(),
                 body_history: Vec::new(),
@@ -446,7 +562,16 @@ pub fn rebuild(
                     let (s, e) = (cell_start[nc] as usize, cell_start[nc + 1] as usize);
                     for j in s.max(i + 1)..e {
                         let reach = ri + grains_ref.radius[j] + skin;
-                        if (pi - grains_ref.pos[j]).norm2() < reach * reach {
+                        let mut d = pi - grains_ref.pos[j];
+                        let mut code = NO_SHIFT;
+                        if let Some(per) = period {
+                            code = per.image_code(d);
+                            d += shifts[code as usize];
+                        }
+                        if d.norm2() < reach * reach {
+                            if period.is_some() {
+                                out.image.push(code);
+                            }
                             let (a, b) = (order[i], order[j]);
                             let h = if old_pairs.offsets.is_empty() {
                                 None
@@ -498,6 +623,7 @@ pub fn rebuild(
     let n_body: usize = chunks.iter().map(|c| c.body.len()).sum();
     let mut partner = Vec::with_capacity(n_pairs);
     let mut history = Vec::with_capacity(n_pairs);
+    let mut image = Vec::with_capacity(if period.is_some() { n_pairs } else { 0 });
     let mut body = Vec::with_capacity(n_body);
     let mut body_history = Vec::with_capacity(n_body);
     let mut body_grain = Vec::with_capacity(n_body);
@@ -512,6 +638,7 @@ pub fn rebuild(
         }
         partner.extend_from_slice(&c.partner);
         history.extend_from_slice(&c.history);
+        image.extend_from_slice(&c.image);
         body.extend_from_slice(&c.body);
         body_history.extend_from_slice(&c.body_history);
     }
@@ -520,6 +647,7 @@ pub fn rebuild(
         offsets,
         partner,
         history,
+        image,
         ..Default::default()
     };
     pairs.derive_scratch(&grains.radius, &grains.mass);
@@ -530,4 +658,165 @@ pub fn rebuild(
         grain: body_grain,
         history: body_history,
     };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::contact::ContactLaw;
+    use crate::dem::world::{Laws, World};
+
+    /// A period of 1/16 m over [−1/32, 1/32): dyadic, so the positions below and their
+    /// differences are exact in floating point.
+    const PERIOD: Period = Period {
+        lo: [-0.03125, -0.03125],
+        len: [0.0625, 0.0625],
+    };
+    const R: f64 = 0.0005;
+    const RHO: f64 = 1500.0;
+
+    fn laws() -> Laws {
+        let law = ContactLaw::new(48.8e6, 0.3, -0.2, 0.5);
+        Laws {
+            grain: law,
+            wall: law,
+            intruder: law,
+        }
+    }
+
+    /// Two grains a, b at `xa`, `xb` with velocities and spins that load the normal and the
+    /// tangential spring; periodic or not.
+    fn pair(xa: Vec3, xb: Vec3, period: Option<Period>) -> World {
+        let mut g = Grains::default();
+        g.push(xa, R, RHO);
+        g.push(xb, R, RHO);
+        g.vel[0] = Vec3::new(0.01, 0.02, -0.005);
+        g.vel[1] = Vec3::new(-0.01, -0.01, 0.0);
+        g.omega[0] = Vec3::new(1.0, -2.0, 3.0);
+        g.omega[1] = Vec3::new(0.5, 0.0, -1.0);
+        World::with_period(g, vec![], period, Vec3::ZERO, 1e-6, laws(), 1e-4)
+    }
+
+    /// Force on the grain of id `id`, N.
+    fn force_on(w: &World, id: u32) -> Vec3 {
+        let k = w.grains.id.iter().position(|&i| i == id).unwrap();
+        w.grains.force[k]
+    }
+
+    #[test]
+    fn minimum_image_and_wrap() {
+        let p = PERIOD;
+        assert_eq!(
+            p.wrap(Vec3::new(0.03125, -0.03125, 1.0)),
+            Vec3::new(-0.03125, -0.03125, 1.0)
+        );
+        assert_eq!(p.wrap(Vec3::new(-0.04, 0.1, 0.0)).x, -0.04 + 0.0625);
+        // a separation just past half a period is the short way round
+        let d = p.separation(Vec3::new(0.03, 0.0, 0.0), Vec3::new(-0.03, 0.0, 0.0));
+        assert!((d.x - (0.06 - 0.0625)).abs() < 1e-15, "{d:?}");
+        assert_eq!(p.shifts()[NO_SHIFT as usize], Vec3::ZERO);
+    }
+
+    /// The same pair (the same separation, velocities and spins) across the corner seam of
+    /// a periodic box and without periods: the same force to the bit (the positions are
+    /// dyadic, so both separations are exact), and to rounding as they move on (a position
+    /// and its image round differently).
+    #[test]
+    fn a_pair_across_the_seam_feels_the_force_of_the_same_pair_inside() {
+        let (a, b) = (
+            Vec3::new(0.03125 - 0.00048828125, 0.03125 - 0.000244140625, 0.0),
+            Vec3::new(-0.03125 + 0.000366210937, -0.03125 + 0.000244140625, 0.0),
+        );
+        let mut across = pair(a, b, Some(PERIOD));
+        // b's image next to a: b + L in x and y
+        let mut inside = pair(a, b + Vec3::new(0.0625, 0.0625, 0.0), None);
+        assert!(across.closed_pair_contacts() == 1 && inside.closed_pair_contacts() == 1);
+        for id in [0, 1] {
+            assert_eq!(force_on(&across, id), force_on(&inside, id));
+        }
+        assert!(force_on(&across, 0).norm() > 0.0);
+        for _ in 0..50 {
+            across.step();
+            inside.step();
+            let (fp, fq) = (force_on(&across, 0), force_on(&inside, 0));
+            assert!((fp - fq).norm() <= 1e-9 * fq.norm(), "{fp:?} vs {fq:?}");
+        }
+    }
+
+    /// A grain resting on another on a frictionless floor, spinning so that the contact
+    /// slides, both drifting across a seam: the seam is crossed, the lists are rebuilt with
+    /// every grain wrapped, and the force stays that of the same pair away from any seam (to
+    /// rounding), its tangential spring kept through the crossing.
+    #[test]
+    fn a_contact_keeps_its_spring_across_the_seam() {
+        let floor = Wall {
+            point: Vec3::ZERO,
+            normal: Vec3::new(0.0, 0.0, 1.0),
+        };
+        let mut law = laws();
+        law.wall = law.wall.with_friction(0.0);
+        let drift = Vec3::new(0.5, 0.3, 0.0); // m/s, both grains
+        let run = |origin: Vec3, period: Option<Period>| -> World {
+            let mut g = Grains::default();
+            g.push(origin + Vec3::new(0.0, 0.0, R - 1e-7), R, RHO);
+            g.push(
+                origin
+                    + Vec3::new(
+                        0.0002,
+                        0.0,
+                        R - 1e-7 + (4.0 * R * R - 0.0002f64.powi(2)).sqrt() - 1e-7,
+                    ),
+                R,
+                RHO,
+            );
+            g.vel = vec![drift; 2];
+            g.omega[1] = Vec3::new(0.0, 20.0, 0.0);
+            let gravity = Vec3::new(0.0, 0.0, -9.81);
+            World::with_period(g, vec![floor], period, gravity, 1e-6, law, 1e-4)
+        };
+        let mut p = run(Vec3::new(0.0305, 0.0306, 0.0), Some(PERIOD));
+        let mut q = run(Vec3::new(0.0005, 0.0006, 0.0), None);
+        let rebuilds = p.rebuilds;
+        let mut crossed = false;
+        for _ in 0..4000 {
+            p.step();
+            q.step();
+            crossed |= p.grains.pos.iter().any(|x| x.x < 0.0);
+            let (fp, fq) = (force_on(&p, 1), force_on(&q, 1));
+            assert!((fp - fq).norm() <= 1e-6 * fq.norm(), "{fp:?} vs {fq:?}");
+        }
+        assert!(
+            crossed && p.rebuilds > rebuilds + 2,
+            "the pair crossed the seam"
+        );
+        assert!(p.closed_pair_contacts() == 1, "still in contact");
+        let spring = |w: &World| w.springs_by_id().get(&(0, 1)).copied().unwrap_or_default();
+        assert!(
+            spring(&q).norm() > 1e-9,
+            "the spring is loaded: {:?}",
+            spring(&q)
+        );
+        assert!((spring(&p) - spring(&q)).norm() <= 1e-6 * spring(&q).norm());
+    }
+
+    /// A free grain crossing a seam comes back in at the other side with its momentum and
+    /// spin unchanged to the bit.
+    #[test]
+    fn a_grain_crossing_the_seam_keeps_its_momentum_and_spin() {
+        let mut g = Grains::default();
+        g.push(Vec3::new(0.0300, -0.0305, 0.01), R, RHO);
+        let (v, omega) = (Vec3::new(0.7, -0.4, 0.1), Vec3::new(3.0, -1.0, 2.0));
+        g.vel[0] = v;
+        g.omega[0] = omega;
+        let mut w = World::with_period(g, vec![], Some(PERIOD), Vec3::ZERO, 1e-5, laws(), 1e-4);
+        let start = w.grains.pos[0];
+        w.run(1000); // 7 mm in x, 4 mm in y: across both seams
+        w.rebuild_now();
+        assert_eq!(w.grains.vel[0], v);
+        assert_eq!(w.grains.omega[0], omega);
+        let x = w.grains.pos[0];
+        assert!(x.x < 0.0 && x.y > 0.0, "wrapped to the other side: {x:?}");
+        let travelled = PERIOD.separation(x, start);
+        assert!((travelled - v * 1e-2).norm() < 1e-12, "{travelled:?}");
+    }
 }

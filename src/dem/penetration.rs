@@ -120,7 +120,7 @@ pub enum CheckpointError {
     OtherSpec { expected: String, found: String },
 }
 
-const CHECKPOINT_MAGIC: &[u8; 8] = b"DSCKPT\x01\x00";
+const CHECKPOINT_MAGIC: &[u8; 8] = b"DSCKPT\x02\x00";
 
 impl Penetration {
     /// Sets the intruder over the settled bed of `spec`.
@@ -283,15 +283,16 @@ impl Penetration {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dem::testbed::{small_bed, small_spec};
+    use crate::dem::bed::Bed;
+    use crate::dem::testbed::{small_bed, small_periodic_bed, small_periodic_spec, small_spec};
 
-    fn run_with_threads(threads: usize) -> (String, Vec<u64>) {
+    fn run_with_threads(spec: &RunSpec, bed: &Bed, threads: usize) -> (String, Vec<u64>) {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap();
         pool.install(|| {
-            let mut p = Penetration::new(&small_spec(), small_bed().clone());
+            let mut p = Penetration::new(spec, bed.clone());
             while !p.is_done() {
                 p.advance(1000);
             }
@@ -300,11 +301,10 @@ mod tests {
         })
     }
 
-    #[test]
-    fn same_curve_to_the_bit_at_any_thread_count() {
-        let (one, pos1) = run_with_threads(1);
-        let (two, pos2) = run_with_threads(2);
-        let (five, pos5) = run_with_threads(5);
+    fn same_curve_at_any_thread_count(spec: &RunSpec, bed: &Bed) {
+        let (one, pos1) = run_with_threads(spec, bed, 1);
+        let (two, pos2) = run_with_threads(spec, bed, 2);
+        let (five, pos5) = run_with_threads(spec, bed, 5);
         assert_eq!(one, two);
         assert_eq!(one, five);
         assert_eq!(pos1, pos2);
@@ -315,9 +315,17 @@ mod tests {
     }
 
     #[test]
-    fn resumed_run_ends_with_the_same_curve() {
-        let spec = small_spec();
-        let mut straight = Penetration::new(&spec, small_bed().clone());
+    fn same_curve_to_the_bit_at_any_thread_count() {
+        same_curve_at_any_thread_count(&small_spec(), small_bed());
+    }
+
+    #[test]
+    fn periodic_bed_gives_the_same_curve_to_the_bit_at_any_thread_count() {
+        same_curve_at_any_thread_count(&small_periodic_spec(), small_periodic_bed());
+    }
+
+    fn resumed_run_ends_as_the_straight_one(spec: &RunSpec, bed: &Bed) {
+        let mut straight = Penetration::new(spec, bed.clone());
         let mut half = straight.clone();
         while !straight.is_done() {
             straight.advance(777);
@@ -325,12 +333,22 @@ mod tests {
         half.advance(straight.steps_total / 2 + 13);
         let bytes = half.checkpoint();
         drop(half);
-        let mut resumed = Penetration::resume(&spec, &bytes).unwrap();
+        let mut resumed = Penetration::resume(spec, &bytes).unwrap();
         while !resumed.is_done() {
             resumed.advance(1000);
         }
         assert_eq!(resumed.curve.to_csv(), straight.curve.to_csv());
         assert_eq!(resumed.world.grains, straight.world.grains);
+    }
+
+    #[test]
+    fn resumed_run_ends_with_the_same_curve() {
+        resumed_run_ends_as_the_straight_one(&small_spec(), small_bed());
+    }
+
+    #[test]
+    fn resumed_periodic_run_ends_with_the_same_curve() {
+        resumed_run_ends_as_the_straight_one(&small_periodic_spec(), small_periodic_bed());
     }
 
     #[test]

@@ -50,6 +50,10 @@ pub struct SweepCtx<'a> {
     pub partner: &'a [u32],
     pub rev_offsets: &'a [u32],
     pub rev_slot: &'a [u32],
+    /// With periodic sides, each pair's image code and the shift of each code (m), added to
+    /// x_i − x_j; empty without.
+    pub image: &'a [u8],
+    pub shifts: [Vec3; 9],
     /// The largest j − i of a listed pair (i, j).
     pub reach: usize,
     /// Each listed pair's equivalent radius and mass.
@@ -731,7 +735,10 @@ fn sweep_rows(
             let rj = ctx.radius[j];
             let rsum = ri + rj;
             // SAFETY: as for grain i.
-            let d = xi - unsafe { ctx.state.pos(j) };
+            let mut d = xi - unsafe { ctx.state.pos(j) };
+            if !ctx.image.is_empty() {
+                d += ctx.shifts[ctx.image[p] as usize];
+            }
             let r2 = d.norm2();
             let touching = r2 < rsum * rsum && r2 != 0.0;
             // A contact that has just opened: clear its slot and spring (rare, so the

@@ -17,7 +17,7 @@
 use super::contact::ContactLaw;
 use super::grains::Grains;
 use super::intruder::{Face, Intruder};
-use super::neighbors::{rebuild, BodyList, BodyOut, PairList, Wall, INTRUDER};
+use super::neighbors::{rebuild, BodyList, BodyOut, PairList, Period, Wall, INTRUDER};
 use super::sweep::{
     force_sweep, half_kick, PairOutSlots, SharedState, Split, SweepCtx, SweepSlots,
 };
@@ -62,6 +62,8 @@ pub struct IntruderLoad {
 pub struct World {
     pub grains: Grains,
     pub walls: Vec<Wall>,
+    /// Periodic side boundaries (x and y wrap), if any.
+    pub period: Option<Period>,
     pub intruder: Option<Intruder>,
     /// Gravitational acceleration, m/s².
     pub gravity: Vec3,
@@ -97,9 +99,37 @@ impl World {
         laws: Laws,
         skin: f64,
     ) -> Self {
+        Self::with_period(grains, walls, None, gravity, dt, laws, skin)
+    }
+
+    /// A world at its first force evaluation, with x and y periodic when `period` is given
+    /// (the grains are wrapped into the box).
+    ///
+    /// Panics if a period is shorter than three contact cells (3 (2 R_max + skin)): the
+    /// grid would miss pairs. Specs cannot ask for one (the intruder's image rule is
+    /// stricter).
+    pub fn with_period(
+        grains: Grains,
+        walls: Vec<Wall>,
+        period: Option<Period>,
+        gravity: Vec3,
+        dt: f64,
+        laws: Laws,
+        skin: f64,
+    ) -> Self {
+        if let Some(p) = &period {
+            let r_max = grains.radius.iter().cloned().fold(0.0, f64::max);
+            let least = 3.0 * (2.0 * r_max + skin);
+            assert!(
+                p.len[0] >= least && p.len[1] >= least,
+                "periods {:?} m shorter than three contact cells ({least} m)",
+                p.len
+            );
+        }
         let mut w = World {
             grains,
             walls,
+            period,
             intruder: None,
             gravity,
             dt,
@@ -117,6 +147,22 @@ impl World {
         w.rebuild_lists();
         w.force_pass(None, None);
         w
+    }
+
+    /// Grain positions with x and y wrapped into the periodic box (as they are, without
+    /// periodic sides), m: between rebuilds a grain may have drifted across a seam.
+    pub fn positions_in_box(&self) -> Vec<Vec3> {
+        match &self.period {
+            Some(p) => self.grains.pos.iter().map(|&x| p.wrap(x)).collect(),
+            None => self.grains.pos.clone(),
+        }
+    }
+
+    /// A copy of the grains with their positions as [`World::positions_in_box`] gives them.
+    pub fn grains_in_box(&self) -> Grains {
+        let mut g = self.grains.clone();
+        g.pos = self.positions_in_box();
+        g
     }
 
     /// Puts an intruder in (or takes it out). The lists are rebuilt; forces are next
@@ -225,6 +271,7 @@ impl World {
             &self.walls,
             self.intruder.as_ref(),
             self.skin,
+            self.period.as_ref(),
         );
         self.ref_pos.clone_from(&self.grains.pos);
         self.ref_intruder_z = self.intruder.as_ref().map_or(0.0, |i| i.bottom_z);
@@ -328,6 +375,8 @@ impl World {
         let ctx = SweepCtx {
             offsets: &pairs.offsets,
             partner: &pairs.partner,
+            image: &pairs.image,
+            shifts: self.period.map_or([Vec3::ZERO; 9], |p| p.shifts()),
             rev_offsets: &pairs.rev_offsets,
             rev_slot: &pairs.rev_slot,
             reach: pairs.reach,

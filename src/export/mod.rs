@@ -15,7 +15,7 @@ use crate::dem::bed::{grain_count, INSERT_FRACTION};
 use crate::dem::packing::Packing;
 use crate::dem::time_step;
 use crate::dem::vec3::Vec3;
-use crate::spec::{Preparation, RunSpec, Shape};
+use crate::spec::{Lateral, Preparation, RunSpec, Shape};
 use std::f64::consts::PI;
 
 /// Sides of the polygon that stands for a circular section in STL meshes (its area is made
@@ -176,7 +176,33 @@ pub fn liggghts_decks(
     let seed1 = prime_at_least(10_007 + seed);
     let seed2 = prime_at_least(seed1 + 1_000);
     let seed3 = prime_at_least(seed2 + 1_000);
+    let (xlo, xhi, ylo, yhi) = (
+        -0.5 * b.width,
+        0.5 * b.width,
+        -0.5 * b.length,
+        0.5 * b.length,
+    );
+    let (boundary, side_walls, xy_margin) = match b.lateral {
+        Lateral::Walls => (
+            "f f f",
+            format!(
+                "fix xw1 all wall/gran model hertz tangential history primitive type 2 xplane {xlo}\n\
+                 fix xw2 all wall/gran model hertz tangential history primitive type 2 xplane {xhi}\n\
+                 fix yw1 all wall/gran model hertz tangential history primitive type 2 yplane {ylo}\n\
+                 fix yw2 all wall/gran model hertz tangential history primitive type 2 yplane {yhi}\n"
+            ),
+            0.5 * b.d_max,
+        ),
+        Lateral::Periodic => (
+            "p p f",
+            "# bed.lateral = \"periodic\": x and y wrap (boundary p p f), no side walls\n".to_string(),
+            0.0,
+        ),
+    };
     let values: Vec<(&str, String)> = vec![
+        ("boundary", boundary.to_string()),
+        ("side_walls", side_walls),
+        ("xy_margin", format!("{xy_margin}")),
         ("xlo", format!("{}", -0.5 * b.width)),
         ("xhi", format!("{}", 0.5 * b.width)),
         ("ylo", format!("{}", -0.5 * b.length)),
@@ -317,6 +343,44 @@ mod tests {
                 unfilled(&f.text)
             );
         }
+    }
+
+    /// Periodic sides become LIGGGHTS' periodic boundaries, with the domain exactly the box
+    /// and no side walls; walls keep their four wall fixes.
+    #[test]
+    fn periodic_sides_are_periodic_boundaries_in_the_decks() {
+        let periodic = spec()
+            .with_raw(|r| r.bed.lateral = "periodic".into())
+            .unwrap();
+        for (s, boundary, walls) in [(spec(), "f f f", 4), (periodic, "p p f", 0)] {
+            for f in liggghts_decks(&s, None, None) {
+                if !f.name.starts_with("in.") {
+                    continue;
+                }
+                assert!(
+                    f.text.contains(&format!("boundary        {boundary}\n")),
+                    "{}",
+                    f.name
+                );
+                assert_eq!(
+                    f.text.matches("plane ").count() - f.text.matches("zplane").count(),
+                    walls
+                );
+                assert!(f.text.contains("zplane 0.0"), "the floor stays: {}", f.name);
+            }
+        }
+        let deck = liggghts_decks(
+            &spec()
+                .with_raw(|r| r.bed.lateral = "periodic".into())
+                .unwrap(),
+            None,
+            None,
+        );
+        let settle = &deck.iter().find(|f| f.name == "in.settle").unwrap().text;
+        assert!(
+            settle.contains("variable        bxlo equal -0.04-0\n"),
+            "domain = box"
+        );
     }
 
     #[test]

@@ -111,8 +111,10 @@ pub fn grains_vtk(world: &World) -> Vtk {
             .flat_map(|&i| [v[i].x, v[i].y, v[i].z])
             .collect()
     };
+    // with periodic sides, grains that drifted across a seam are drawn in the box
+    let pos = world.positions_in_box();
     let piece = UnstructuredGridPiece {
-        points: flat(&g.pos).into(),
+        points: flat(&pos).into(),
         cells: Cells {
             cell_verts: VertexNumbers::XML {
                 connectivity: (0..n as u64).collect(),
