@@ -90,6 +90,16 @@ enum Command {
         /// LIGGGHTS deck uses 0.001). The same settled bed, its lists rebuilt with this skin.
         #[arg(long)]
         skin: Option<f64>,
+        /// Bed preparation of the bench bed: poured (default), front or dense.
+        #[arg(long)]
+        preparation: Option<String>,
+        /// Side boundaries of the bench bed: walls (default) or periodic.
+        #[arg(long)]
+        lateral: Option<String>,
+        /// Prepare the bed afresh (not from the cache) and report what the preparation cost:
+        /// placement and settling wall time, steps, φ, fill height.
+        #[arg(long)]
+        prepare: bool,
         #[command(flatten)]
         cache: CacheArgs,
     },
@@ -367,9 +377,20 @@ fn main() -> Result<()> {
             steps,
             grains,
             skin,
+            preparation,
+            lateral,
+            prepare,
             cache,
         } => with_threads(threads, |n| {
-            cmd_bench(n, steps, grains, skin, &cache.cache())
+            let spec = bench_spec(grains)?.with_raw(|r| {
+                if let Some(p) = preparation {
+                    r.bed.preparation = p;
+                }
+                if let Some(l) = lateral {
+                    r.bed.lateral = l;
+                }
+            })?;
+            cmd_bench(spec, n, steps, skin, prepare, &cache.cache())
         }),
         Command::Fit(args) => {
             let code = cmd_fit(args)?;
@@ -837,19 +858,43 @@ fn bench_spec(grains: Option<usize>) -> Result<RunSpec> {
 }
 
 fn cmd_bench(
+    spec: RunSpec,
     threads: usize,
     steps: u64,
-    grains: Option<usize>,
     skin: Option<f64>,
+    prepare: bool,
     cache: &BedCache,
 ) -> Result<()> {
-    let spec = bench_spec(grains)?;
     // checked by the spec's rules (positive, at most bed.d_max) before any work
     let timed = match skin {
         Some(s) => spec.with_raw(|r| r.solver.skin = s)?,
         None => spec.clone(),
     };
-    let (bed, _, _) = settled_bed(&spec, cache, false)?;
+    let bed = if prepare {
+        let t0 = Instant::now();
+        let builder = demsweep::dem::bed::BedBuilder::new(&spec);
+        let placement = t0.elapsed().as_secs_f64();
+        let bed = builder.build();
+        let total = t0.elapsed().as_secs_f64();
+        let r = &bed.report;
+        println!(
+            "preparation={} lateral={} grains={} placement_s={placement:.2} \
+             settle_s={:.2} prepare_s={total:.2} settle_steps={} \
+             solid_fraction={:.4} fill_height_m={:.5} wall_weight_share={:.4} at_rest={}",
+            r.preparation,
+            spec.raw().bed.lateral,
+            r.grains,
+            total - placement,
+            r.settle_steps,
+            r.solid_fraction,
+            r.fill_height_m,
+            r.wall_weight_share,
+            r.at_rest
+        );
+        bed
+    } else {
+        settled_bed(&spec, cache, false)?.0
+    };
     let mut world = bed.world;
     if world.skin != timed.solver.skin {
         world.skin = timed.solver.skin;

@@ -70,7 +70,9 @@ pub struct RawBed {
     pub seed: u64,
     /// How the bed is prepared (default "poured"): "poured" (grains inserted at rest in a
     /// dilute random arrangement and settled under gravity with friction on from the start,
-    /// as LIGGGHTS `insert/pack` and a settle) or "dense" (settled frictionless, the spec's
+    /// as LIGGGHTS `insert/pack` and a settle), "front" (placed geometrically by the
+    /// advancing front, each grain touching three placed objects, up to the fill height,
+    /// then settled briefly with friction on) or "dense" (settled frictionless, the spec's
     /// friction switched on at rest: the densest random packing, φ ≈ 0.64).
     pub preparation: String,
     /// Friction coefficient grain–grain and grain–wall during a poured preparation,
@@ -257,6 +259,10 @@ pub enum Preparation {
     Poured {
         friction_pp: Friction,
         friction_pw: Friction,
+        /// Whether the grains are first placed by the advancing front (each touching three
+        /// placed objects, the lowest pocket first) instead of inserted at random.
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        front: bool,
     },
     /// Start from a packing file (path as written in the spec, resolved by the caller).
     Packing { path: String, mode: PackingMode },
@@ -411,6 +417,7 @@ impl RunSpec {
             preparation: Preparation::Poured {
                 friction_pp: Friction::ZERO,
                 friction_pw: Friction::ZERO,
+                front: false,
             },
             lateral: match b.lateral.as_str() {
                 "walls" => Lateral::Walls,
@@ -609,19 +616,24 @@ fn parse_preparation(b: &RawBed, m: &MaterialSpec) -> Result<Preparation, SpecEr
         ));
     }
     match b.preparation.as_str() {
-        "poured" => Ok(match b.preparation_friction {
-            Some(mu) => {
-                let mu = Friction::new("bed.preparation_friction", mu)?;
-                Preparation::Poured {
-                    friction_pp: mu,
-                    friction_pw: mu,
+        kind @ ("poured" | "front") => {
+            let front = kind == "front";
+            Ok(match b.preparation_friction {
+                Some(mu) => {
+                    let mu = Friction::new("bed.preparation_friction", mu)?;
+                    Preparation::Poured {
+                        friction_pp: mu,
+                        friction_pw: mu,
+                        front,
+                    }
                 }
-            }
-            None => Preparation::Poured {
-                friction_pp: m.friction_pp,
-                friction_pw: m.friction_pw,
-            },
-        }),
+                None => Preparation::Poured {
+                    friction_pp: m.friction_pp,
+                    friction_pw: m.friction_pw,
+                    front,
+                },
+            })
+        }
         "dense" => {
             if b.preparation_friction.is_some() {
                 return Err(SpecError::rule(
@@ -632,11 +644,12 @@ fn parse_preparation(b: &RawBed, m: &MaterialSpec) -> Result<Preparation, SpecEr
             Ok(Preparation::Poured {
                 friction_pp: Friction::ZERO,
                 friction_pw: Friction::ZERO,
+                front: false,
             })
         }
         other => Err(SpecError::rule(
             "bed.preparation",
-            format!("must be \"poured\" or \"dense\", not {other:?}"),
+            format!("must be \"poured\", \"front\" or \"dense\", not {other:?}"),
         )),
     }
 }

@@ -24,6 +24,7 @@
 //! and surface), so wall layering does not bias it; the report also gives the fill height and
 //! the share of the weight that the side walls carry (Janssen).
 
+use super::front::{advancing_front, FrontBox};
 use super::grains::Grains;
 use super::neighbors::{Period, Wall};
 use super::packing::Packing;
@@ -78,7 +79,7 @@ pub struct BedReport {
     pub wall_weight_share: f64,
     /// Steps the preparation took (all pours).
     pub settle_steps: u64,
-    /// How many times the bed was poured to reach its fill height.
+    /// How many times the bed was poured (or placed by the front) to reach its fill height.
     pub pours: u32,
     /// E_kin / E_pot at the end.
     pub ke_over_pe: f64,
@@ -273,6 +274,31 @@ pub fn poured_grains(spec: &RunSpec, count: usize) -> Grains {
     grains
 }
 
+/// The grains of an advancing-front packing of the spec's box up to `height` (m; see
+/// [`super::front`]), sizes uniform in [d_min, d_max]; deterministic in `bed.seed`.
+pub fn front_grains(spec: &RunSpec, height: f64) -> Grains {
+    let b = &spec.bed;
+    let mut sizes = SplitMix64::new(b.seed);
+    let mut places = SplitMix64::new(b.seed ^ 0x5EED_F0F0_0000_0001);
+    let packing = advancing_front(
+        FrontBox {
+            lo: [-0.5 * b.width, -0.5 * b.length],
+            len: [b.width, b.length],
+            periodic: b.lateral == Lateral::Periodic,
+            height,
+        },
+        0.5 * b.d_mean(),
+        0.5 * b.d_max,
+        move || 0.5 * (b.d_min + (b.d_max - b.d_min) * sizes.next_f64()),
+        move || places.next_f64(),
+    );
+    let mut grains = Grains::default();
+    for (&p, &r) in packing.pos.iter().zip(&packing.radius) {
+        grains.push(p, r, spec.material.density);
+    }
+    grains
+}
+
 /// The grains of a given packing, of the spec's material density.
 pub fn packing_grains(spec: &RunSpec, packing: &Packing) -> Grains {
     let mut grains = Grains::default();
@@ -434,9 +460,11 @@ pub enum Phase {
 /// What a preparation starts from.
 #[derive(Clone, Debug)]
 enum Source {
-    /// Poured: the grain count, the pours so far and the preparation friction.
+    /// Poured (or placed by the front): the grain count, the height the front places to
+    /// (m; `None` for a pour), the pours so far and the preparation friction.
     Poured {
         count: usize,
+        front_height: Option<f64>,
         pours: u32,
         friction_pp: Friction,
         friction_pw: Friction,
@@ -505,25 +533,30 @@ impl BedBuilder {
     /// A poured (or dense) bed of the spec. For a spec with `bed.packing`, use
     /// [`BedBuilder::from_packing`]; here such a spec is poured with its own friction.
     pub fn new(spec: &RunSpec) -> Self {
-        let (friction_pp, friction_pw) = match &spec.bed.preparation {
+        let (friction_pp, friction_pw, front) = match &spec.bed.preparation {
             Preparation::Poured {
                 friction_pp,
                 friction_pw,
-            } => (*friction_pp, *friction_pw),
-            Preparation::Packing { .. } => (spec.material.friction_pp, spec.material.friction_pw),
+                front,
+            } => (*friction_pp, *friction_pw, *front),
+            Preparation::Packing { .. } => {
+                (spec.material.friction_pp, spec.material.friction_pw, false)
+            }
         };
-        let count = grain_count(spec);
         let laws = laws(spec);
-        let world = new_world(
-            spec,
-            poured_grains(spec, count),
-            with_friction(laws, friction_pp, friction_pw),
-        );
+        let front_height = front.then_some(spec.bed.height);
+        let grains = match front_height {
+            Some(h) => front_grains(spec, h),
+            None => poured_grains(spec, grain_count(spec)),
+        };
+        let count = grains.len();
+        let world = new_world(spec, grains, with_friction(laws, friction_pp, friction_pw));
         Self::start(
             spec,
             world,
             Source::Poured {
                 count,
+                front_height,
                 pours: 1,
                 friction_pp,
                 friction_pw,
@@ -643,6 +676,7 @@ impl BedBuilder {
         match &mut self.source {
             Source::Poured {
                 count,
+                front_height,
                 pours,
                 friction_pp,
                 friction_pw,
@@ -650,12 +684,23 @@ impl BedBuilder {
                 let top = surface_height(&self.world.grains, (0.0, 0.0), None, spec.bed.d_max);
                 let h = spec.bed.height;
                 if *pours == 1 && rest && (top - h).abs() > FILL_TOLERANCE * h && top > 0.0 {
-                    *count = ((*count as f64) * h / top).round().max(1.0) as usize;
+                    // again with the count (or the front's height) scaled by h / top
                     *pours += 1;
                     self.earlier_steps += self.world.steps;
+                    let grains = match front_height {
+                        Some(placed) => {
+                            *placed *= h / top;
+                            front_grains(spec, *placed)
+                        }
+                        None => {
+                            *count = ((*count as f64) * h / top).round().max(1.0) as usize;
+                            poured_grains(spec, *count)
+                        }
+                    };
+                    *count = grains.len();
                     self.world = new_world(
                         spec,
-                        poured_grains(spec, *count),
+                        grains,
                         with_friction(self.laws, *friction_pp, *friction_pw),
                     );
                     self.phase = Phase::Preparation;
@@ -988,6 +1033,34 @@ mod tests {
         let back = Bed::read_from(bytes.as_slice()).unwrap();
         assert_eq!(back.world.grains, bed.world.grains);
         assert!(Bed::read_from(b"junk".as_slice()).is_none());
+    }
+
+    /// The advancing front fills the box to the fill height (placed again, higher, when the
+    /// settled bed misses it by 2%), settles to rest, and reaches a poured bed's density
+    /// (between walls and with periodic sides).
+    #[test]
+    fn front_placed_beds_settle_at_the_fill_height() {
+        for lateral in ["walls", "periodic"] {
+            let spec = crate::dem::testbed::small_spec()
+                .with_raw(|r| {
+                    r.bed.preparation = "front".into();
+                    r.bed.lateral = lateral.into();
+                })
+                .unwrap();
+            let bed = BedBuilder::new(&spec).build();
+            let r = &bed.report;
+            assert!(r.at_rest && r.preparation == "front", "{r:?}");
+            assert!(
+                (r.fill_height_m - 0.020).abs() < 0.06 * 0.020,
+                "{lateral}: fill height {} m",
+                r.fill_height_m
+            );
+            assert!(
+                (0.57..0.63).contains(&r.solid_fraction),
+                "{lateral}: phi {}",
+                r.solid_fraction
+            );
+        }
     }
 
     /// Without side walls nothing but the floor can hold the grains up: a periodic bed at

@@ -13,6 +13,7 @@
 
 pub mod bed;
 pub mod contact;
+pub mod front;
 pub mod grains;
 pub mod intruder;
 pub mod lanes;

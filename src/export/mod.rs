@@ -161,6 +161,7 @@ pub fn liggghts_decks(
         Preparation::Poured {
             friction_pp,
             friction_pw,
+            ..
         } => (friction_pp.get(), friction_pw.get()),
         Preparation::Packing { .. } => (m.friction_pp.get(), m.friction_pw.get()),
     };
