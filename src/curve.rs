@@ -1,7 +1,7 @@
 //! The force–depth curve of one penetration: what the solver produces and the analysis reads.
 //!
 //! One sample per window of intruder travel (`solver.sample_travel`), forces averaged over
-//! the window. CSV form (DESIGN.md "Outputs of a run"), SI units, floats written in the
+//! the window. CSV form (README "Running a penetration"), SI units, floats written in the
 //! shortest form that reads back to the same bits:
 //!
 //! ```text

@@ -5,7 +5,7 @@
 //! (force–depth samples) → analysis → tables. [`dem`] and [`curve`] are pure; [`runner`]
 //! does the file I/O around a run (bed cache, checkpoints, outputs).
 //!
-//! The service side (DESIGN.md §4): [`sweep`] expands sweeps into run specs, [`store`] is
+//! The service side (README "The service"): [`sweep`] expands sweeps into run specs, [`store`] is
 //! the SQLite database, [`api`] the HTTP server, [`worker`] the daemon that runs leased
 //! runs, [`client`] the HTTP client both the worker and the CLI use.
 

@@ -49,7 +49,7 @@ impl CacheArgs {
 enum Command {
     /// Simulate one penetration: writes curve.csv and run.json to --out.
     Run {
-        /// The run spec (TOML, DESIGN.md "The run spec").
+        /// The run spec (TOML, README "Spec reference").
         #[arg(long)]
         spec: PathBuf,
         /// Output folder.
@@ -103,7 +103,7 @@ enum Command {
         #[command(flatten)]
         cache: CacheArgs,
     },
-    /// Fit a curve (DESIGN.md §3): JSON on stdout; exit status 3 when it cannot be fitted.
+    /// Fit a curve (README "Fitting curves"): JSON on stdout; exit status 3 when it cannot be fitted.
     Fit(FitArgs),
     /// The whole service on this machine: server, workers and a small friction sweep,
     /// live progress, the K(μ) table and a report (folder ./demsweep-demo).
@@ -135,7 +135,7 @@ enum Command {
         #[command(flatten)]
         remote: RemoteArgs,
     },
-    /// Serve the HTTP API over a SQLite database (DESIGN.md §4).
+    /// Serve the HTTP API over a SQLite database (README "The service").
     Serve(ServeArgs),
     /// Lease runs from a server and simulate them.
     Worker(WorkerArgs),
@@ -223,7 +223,7 @@ enum TokenCommand {
 
 #[derive(Subcommand)]
 enum TableCommand {
-    /// The K(mu) table (DESIGN.md §3) of run folders or of a sweep on a server.
+    /// The K(mu) table (README "Fitting curves") of run folders or of a sweep on a server.
     KMu {
         /// Run folders (curve.csv + run.json); not with --sweep.
         dirs: Vec<PathBuf>,

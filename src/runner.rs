@@ -1,5 +1,5 @@
 //! Running one penetration with files around it: the settled-bed cache, checkpoints and the
-//! run's output folder (DESIGN.md "Outputs of a run"). The CLI and the worker both use it.
+//! run's output folder (README "Running a penetration"). The CLI and the worker both use it.
 
 use crate::analysis::{fit_curve, CurveFit, FitOptions, Normalisation};
 use crate::curve::{Curve, CurveError};

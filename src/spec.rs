@@ -1,7 +1,7 @@
 //! The run spec: one penetration simulation, as users write it (TOML or JSON) and as the
 //! solver receives it.
 //!
-//! Parse, don't validate: [`RawRunSpec`] is the wire schema of DESIGN.md §2 ("The run spec"),
+//! Parse, don't validate: [`RawRunSpec`] is the wire schema of README "Spec reference",
 //! every field defaulted to the paper's Table 1 at paper scale and unknown fields refused.
 //! [`RunSpec::from_raw`] checks every rule once and yields typed values ([`Shape`],
 //! [`Friction`], [`Damping`]); the solver takes only a [`RunSpec`]. SI units throughout.
@@ -191,7 +191,7 @@ impl Default for RawIntruder {
 pub struct RawSolver {
     /// α in Δt = α t_max (paper Eqs. 4–5), dimensionless (default 0.2).
     pub time_step_factor: f64,
-    /// "liggghts" (default) or "exact" (DESIGN.md §2).
+    /// "liggghts" (default) or "exact" (docs/model.md).
     pub damping: String,
     /// Travel of the intruder over which one curve sample is averaged, m (default 0.00025).
     pub sample_travel: f64,
@@ -233,7 +233,7 @@ impl Friction {
     }
 }
 
-/// Which damping calibration to use (DESIGN.md §2).
+/// Which damping calibration to use (docs/model.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Damping {
     /// β = ln e / √(ln² e + π²), the LIGGGHTS/LAMMPS form.

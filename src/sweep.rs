@@ -1,5 +1,5 @@
 //! Sweeps: a base run spec plus a grid of dotted field paths, expanded as a Cartesian
-//! product into validated [`RunSpec`]s (DESIGN.md §2, "The run spec").
+//! product into validated [`RunSpec`]s (README "Spec reference").
 //!
 //! A sweep is checked whole before anything is queued: every grid value is tried on its own
 //! against the base (so an error names `grid."material.friction_pp"[2]`), then every

@@ -1,5 +1,5 @@
 //! Every file in `jobs/` parses and validates: plain run specs as [`RunSpec`]s, sweep files
-//! (DESIGN.md §2: `name`, `[base]`, `[grid]` of dotted paths) as [`SweepSpec`]s expanded
+//! (README "Spec reference"; `name`, `[base]`, `[grid]` of dotted paths) as [`SweepSpec`]s expanded
 //! point by point, exactly as `demsweep submit` and the server do.
 
 use demsweep::spec::RunSpec;
@@ -33,7 +33,7 @@ fn every_job_file_parses_and_every_grid_point_validates() {
         }
         let sweep = SweepSpec::from_toml(&text).unwrap_or_else(|e| panic!("{stem}: {e}"));
         assert_eq!(sweep.name, stem, "a sweep is named after its file");
-        // Experiments carry several packings per point (DESIGN.md §3); the demo's sweeps
+        // Experiments carry several packings per point (README "Fitting curves"); the demo's sweeps
         // trade that for a short first run, and say so in their header.
         if !stem.starts_with("demo") {
             let seeds = sweep

@@ -1,4 +1,4 @@
-//! The h0/K fit of one curve (DESIGN.md §3, paper Eq. 8), the content of `fit.json`.
+//! The h0/K fit of one curve (README "Fitting curves", paper Eq. 8), the content of `fit.json`.
 //!
 //! Coordinates (x = h / R̃, F* = F_bottom / (ρ g S R̃), lg = log10):
 //! - `linear` (default): v = F* against u = x. Beyond the break F* = f0 + k x; h0/R̃ is the
@@ -367,7 +367,7 @@ pub fn fit_points(
     })
 }
 
-/// Fits `curve` (DESIGN.md §3). Never panics; a fit that cannot be made is an error.
+/// Fits `curve` (README "Fitting curves"). Never panics; a fit that cannot be made is an error.
 pub fn fit_curve(
     curve: &Curve,
     norm: &Normalisation,

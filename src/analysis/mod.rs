@@ -1,9 +1,9 @@
 //! Pure functions on curves: normalisation, the h0/K fits, lateral power laws and K(μ)
-//! tables (DESIGN.md §3). No I/O, no printing, no async.
+//! tables (README "Fitting curves"). No I/O, no printing, no async.
 //!
 //! - [`normalise`]: x = h / R̃, F* = F_bottom / (ρ g S R̃), and F*_bulk with ρ_bulk = φ ρ.
 //! - [`segmented`]: the continuous two-segment least-squares line v = β0 + β1 u + β2 (u − c)₊.
-//! - [`fit`]: the curve fit of DESIGN.md §3 (`linear`, `semilog`, `loglog`), with bootstrap
+//! - [`fit`]: the curve fit of README "Fitting curves" (`linear`, `semilog`, `loglog`), with bootstrap
 //!   95% intervals for h0/R̃ and the slope; its output is the `fit.json` of a run.
 //! - [`lateral`]: lg F = A lg h + C (paper Eqs. 6–7), h in mm, F in N.
 //! - [`table`]: grouping of many runs' fits, K(μ) tables and the paper's Eq. 10,

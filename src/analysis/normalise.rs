@@ -1,4 +1,4 @@
-//! Normalised coordinates of a penetration curve (DESIGN.md §3, paper Eq. 8):
+//! Normalised coordinates of a penetration curve (README "Fitting curves", paper Eq. 8):
 //!
 //! - x = h / R̃ (depth over the equivalent radius R̃ = √(S/π)),
 //! - F* = F_bottom / (ρ g S R̃) with ρ the grains' material density (kg/m³),

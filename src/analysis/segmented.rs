@@ -1,4 +1,4 @@
-//! The continuous two-segment least-squares line (DESIGN.md §3 "The fit itself"):
+//! The continuous two-segment least-squares line (README "Fitting curves"):
 //!
 //!   v = β0 + β1 u + β2 (u − c)₊,
 //!

@@ -1,4 +1,4 @@
-//! Tables over many runs (DESIGN.md §3 "K(μ) table"):
+//! Tables over many runs (README "Fitting curves" "K(μ) table"):
 //!
 //! - Runs are grouped into series that differ only in the swept field and `bed.seed`
 //!   (replicate packings); per value of the field each series reports mean, sample standard
@@ -294,7 +294,7 @@ impl KMuSeries {
     }
 }
 
-/// The K(μ) table of DESIGN.md §3.
+/// The K(μ) table of README "Fitting curves".
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct KMuTable {
     pub series: Vec<KMuSeries>,

@@ -1,4 +1,4 @@
-//! The HTTP API (DESIGN.md §4): axum router, bearer-token auth, the worker protocol, and
+//! The HTTP API (README "The service"): axum router, bearer-token auth, the worker protocol, and
 //! the one place where errors become HTTP statuses ([`ApiError`]).
 
 mod openapi;

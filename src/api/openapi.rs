@@ -33,7 +33,7 @@ pub fn document() -> Value {
     json!({
         "openapi": "3.1.0",
         "info": { "title": "demsweep", "version": env!("CARGO_PKG_VERSION"),
-                  "description": "Parameter sweeps of quasistatic granular penetration (DESIGN.md §4)." },
+                  "description": "Parameter sweeps of quasistatic granular penetration (README, section The service)." },
         "components": {
             "securitySchemes": { "bearer": { "type": "http", "scheme": "bearer" } },
             "schemas": {
@@ -42,7 +42,7 @@ pub fn document() -> Value {
                     "required": ["error"] },
                 "SweepSpec": { "type": "object", "additionalProperties": false, "required": ["name"], "properties": {
                     "name": { "type": "string" },
-                    "base": { "type": "object", "description": "a partial run spec (DESIGN.md §2)" },
+                    "base": { "type": "object", "description": "a partial run spec (docs/model.md)" },
                     "grid": { "type": "object", "additionalProperties": { "type": "array" },
                               "description": "dotted field path -> values; Cartesian product" },
                     "recompute": { "type": "boolean", "default": false } } }

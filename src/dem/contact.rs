@@ -264,7 +264,7 @@ pub fn restitution_of_beta(beta: f64) -> f64 {
 }
 
 /// β for which a Hertz collision rebounds with exactly `restitution` (bisection on
-/// [`restitution_of_beta`]); the "exact" damping of DESIGN.md §2.
+/// [`restitution_of_beta`]); the "exact" damping of docs/model.md.
 pub fn beta_exact(restitution: f64) -> f64 {
     if restitution >= 1.0 {
         return 0.0;
@@ -343,7 +343,7 @@ mod tests {
         assert!(xi.dot(n).abs() < 1e-20);
     }
 
-    /// DESIGN.md expected the LIGGGHTS β to miss e by a few percent under Hertz. Integrating
+    /// The design first expected the LIGGGHTS β to miss e by a few percent under Hertz. Integrating
     /// the collision (s'' = −s^{3/2} + √5 β s^{1/4} s') says otherwise: with γ ∝ √(S_n m*)
     /// and the factor 2√(5/6) the linear-spring β gives e to about 1e-6. This test pins that
     /// finding; the "exact" calibration is kept for users who want it stated.

@@ -11,7 +11,7 @@
 //! (the projection onto a product of convex sets is the product of the projections). The
 //! contact normal is n = (c − q)/|c − q| and the overlap δ = R − |c − q|.
 //!
-//! Faces (DESIGN.md protocol, step 4): q strictly inside P on the bottom plane → bottom face;
+//! Faces (docs/model.md, "Faces of the intruder"): q strictly inside P on the bottom plane → bottom face;
 //! q on the side → lateral face with the horizontal face normal n_h/|n_h|; on the bottom
 //! rim the contact goes to the face whose normal is nearer to n: bottom when −n_z ≥ |n_h|
 //! (and is flagged `rim`, so that the rim's share can be reported apart).

@@ -59,8 +59,8 @@ pub fn damping_beta(spec: &RunSpec) -> f64 {
     }
 }
 
-/// The restitution a binary Hertz collision really has with the spec's damping. DESIGN.md
-/// §2 expected the "liggghts" form to miss e by a few percent; integrating the collision
+/// The restitution a binary Hertz collision really has with the spec's damping. The design first
+/// expected the "liggghts" form to miss e by a few percent; integrating the collision
 /// shows it within about 1e-6 of e (see `contact::tests::liggghts_beta_is_exact_under_hertz`),
 /// so both forms report e here, and run.json carries the figure.
 pub fn effective_restitution(spec: &RunSpec) -> f64 {

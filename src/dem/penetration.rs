@@ -1,4 +1,4 @@
-//! The penetration protocol (DESIGN.md §2, "The penetration protocol").
+//! The penetration protocol (docs/model.md).
 //!
 //! 1. Start from the settled bed of the spec.
 //! 2. Free surface z_s: mean height of the tops of the highest grains in the column of

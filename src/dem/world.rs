@@ -36,7 +36,7 @@ pub struct Laws {
     pub intruder: ContactLaw,
 }
 
-/// The forces the grains exert on the intruder in one step (DESIGN.md protocol, step 4), N.
+/// The forces the grains exert on the intruder in one step (docs/model.md, "Faces of the intruder"), N.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct IntruderLoad {
     /// Vertical force on the bottom face, positive up (resisting the motion).

@@ -1,4 +1,4 @@
-//! Plots and reports of curves, fits and tables (DESIGN.md §1 `src/report/`).
+//! Plots and reports of curves, fits and tables (README "Results: the demo").
 //!
 //! - [`plots`]: F* against x with the two fitted segments and h0 (paper Eq. 8), the lateral
 //!   forces on log–log axes with their power laws (Eqs. 6–7), and K against μ with the

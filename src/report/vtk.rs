@@ -10,7 +10,7 @@
 //!   at z = 0 and the intruder's axis at x = y = 0.
 //! - `intruder_NNNNN.vtp`: the intruder's prism as a closed, outward-oriented polygon mesh
 //!   (bottom, top, one quad per side; a circle is drawn with [`CIRCLE_SEGMENTS`] sides), with
-//!   the cell data `face` (0 bottom, 1 lateral, 2 top; the faces of DESIGN.md §2, step 4).
+//!   the cell data `face` (0 bottom, 1 lateral, 2 top; the faces of docs/model.md).
 //!
 //! and two series files, `OUT/grains.pvd` and `OUT/intruder.pvd`, list the frames with
 //! `timestep` = simulated time since the intruder started moving (s) and `depth_m` = the

@@ -1,4 +1,4 @@
-//! The service's SQLite database: every query of the service lives here (DESIGN.md §4).
+//! The service's SQLite database: every query of the service lives here (README "The service").
 //!
 //! Only the server opens the file (WAL mode so readers never block the writer, a busy
 //! timeout so `demsweep token create` can write while the server runs, foreign keys on).

@@ -1,4 +1,4 @@
-//! The worker daemon (DESIGN.md §4): lease a run over HTTP, simulate it, heartbeat,
+//! The worker daemon (README "The service"): lease a run over HTTP, simulate it, heartbeat,
 //! upload checkpoints, send back the curve.
 //!
 //! The solver runs on a rayon pool of `--threads` inside `spawn_blocking`, never on the
