@@ -33,6 +33,20 @@ impl ClientError {
     }
 }
 
+/// Percent-encodes a query-string value (RFC 3986: every byte but the unreserved
+/// `A–Z a–z 0–9 - . _ ~`), so that a field such as `bed.width+bed.length` arrives intact.
+pub fn query_value(value: &str) -> String {
+    let mut out = String::with_capacity(value.len());
+    for b in value.bytes() {
+        if b.is_ascii_alphanumeric() || matches!(b, b'-' | b'.' | b'_' | b'~') {
+            out.push(b as char);
+        } else {
+            out.push_str(&format!("%{b:02X}"));
+        }
+    }
+    out
+}
+
 /// The API at `base` (e.g. `http://127.0.0.1:8080`).
 #[derive(Clone, Debug)]
 pub struct ApiClient {
@@ -247,4 +261,16 @@ pub async fn sweep_report_data(
         name: s["name"].as_str().unwrap_or("").to_string(),
         runs,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn query_values_are_percent_encoded() {
+        assert_eq!(
+            super::query_value("bed.width+bed.length"),
+            "bed.width%2Bbed.length"
+        );
+        assert_eq!(super::query_value("a b&c=é"), "a%20b%26c%3D%C3%A9");
+    }
 }

@@ -111,6 +111,55 @@ impl Curve {
         s
     }
 
+    /// Whether this is a whole penetration of an intruder of height `target_depth_m` (m)
+    /// sampled every `sample_travel_m` (m): the protocol starts above the surface and ends at
+    /// h = L, so the depths rise strictly from h <= 0 to within one sample of L, and the
+    /// magnitude sums are >= 0. The service checks a worker's curve with it before the result
+    /// is stored and cached; Err is the rule broken.
+    pub fn check_whole_run(&self, target_depth_m: f64, sample_travel_m: f64) -> Result<(), String> {
+        let (Some(first), Some(last)) = (self.samples.first(), self.samples.last()) else {
+            return Err("has no samples".into());
+        };
+        if first.depth_m > 0.0 {
+            return Err(format!(
+                "must start above the surface (h <= 0), starts at h = {} m",
+                first.depth_m
+            ));
+        }
+        if last.depth_m < target_depth_m - 2.5 * sample_travel_m {
+            return Err(format!(
+                "must reach the intruder height L = {target_depth_m} m, ends at h = {} m",
+                last.depth_m
+            ));
+        }
+        if last.depth_m > target_depth_m + 2.5 * sample_travel_m {
+            return Err(format!(
+                "must end at L = {target_depth_m} m, goes on to h = {} m",
+                last.depth_m
+            ));
+        }
+        if let Some(k) = self
+            .samples
+            .windows(2)
+            .position(|w| w[1].depth_m <= w[0].depth_m)
+        {
+            return Err(format!(
+                "depths must rise from sample to sample (sample {})",
+                k + 1
+            ));
+        }
+        if let Some(k) = self
+            .samples
+            .iter()
+            .position(|s| s.f_lat_normal_n < 0.0 || s.f_lat_tangential_n < 0.0)
+        {
+            return Err(format!(
+                "f_lat_normal_n and f_lat_tangential_n are sums of magnitudes, >= 0 (sample {k})"
+            ));
+        }
+        Ok(())
+    }
+
     /// Reads the CSV text; every value must be a finite number.
     pub fn from_csv(text: &str) -> Result<Curve, CurveError> {
         let mut lines = text
@@ -175,6 +224,43 @@ mod tests {
         };
         let back = Curve::from_csv(&c.to_csv()).unwrap();
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn a_whole_run_starts_above_the_surface_and_ends_at_l() {
+        let run = |depths: &[f64]| Curve {
+            samples: depths
+                .iter()
+                .map(|&d| CurveSample {
+                    depth_m: d,
+                    ..CurveSample::default()
+                })
+                .collect(),
+        };
+        let (l, dz) = (0.01, 0.001);
+        let whole: Vec<f64> = (0..=12).map(|k| -0.002 + k as f64 * dz).collect();
+        assert_eq!(run(&whole).check_whole_run(l, dz), Ok(()));
+        assert!(run(&[])
+            .check_whole_run(l, dz)
+            .unwrap_err()
+            .contains("no samples"));
+        assert!(run(&whole[3..])
+            .check_whole_run(l, dz)
+            .unwrap_err()
+            .contains("above"));
+        assert!(run(&whole[..8])
+            .check_whole_run(l, dz)
+            .unwrap_err()
+            .contains("reach"));
+        let mut back = whole.clone();
+        back.swap(4, 5);
+        assert!(run(&back)
+            .check_whole_run(l, dz)
+            .unwrap_err()
+            .contains("rise"));
+        let mut c = run(&whole);
+        c.samples[3].f_lat_normal_n = -1.0;
+        assert!(c.check_whole_run(l, dz).unwrap_err().contains(">= 0"));
     }
 
     #[test]

@@ -10,7 +10,7 @@ use demsweep::dem::bed::{grain_count, Phase};
 use demsweep::dem::packing::Packing;
 use demsweep::dem::vec3::Vec3;
 use demsweep::dem::SOLVER_VERSION;
-use demsweep::report::plots::{plot_curve_fit, plot_k_mu, plot_lateral};
+use demsweep::report::plots::{plot_curve_fit, plot_field, plot_k_mu, plot_lateral};
 use demsweep::report::vtk::VtkSeries;
 use demsweep::runner::{
     default_bed_cache, read_run_dir, run_penetration, write_atomic, write_run_dir, BedCache,
@@ -251,6 +251,15 @@ enum TableCommand {
         /// md, csv or json.
         #[arg(long, default_value = "md")]
         format: String,
+        /// Also draw mean k ± sd against the field, one line per series (.svg or .png).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Multiply the field's values by this on the plot (e.g. 100 for W/R̃ with R̃ = 10 mm).
+        #[arg(long, default_value_t = 1.0)]
+        x_scale: f64,
+        /// The plot's x-axis label (default: the field).
+        #[arg(long)]
+        x_label: Option<String>,
         #[command(flatten)]
         remote: RemoteArgs,
     },
@@ -278,7 +287,8 @@ struct ServeArgs {
     /// Lease duration, s: a worker silent this long loses its run.
     #[arg(long, default_value_t = 60.0)]
     lease_seconds: f64,
-    /// Failed attempts after which a run is failed with its last error.
+    /// Failed attempts after which a run is failed with its last error (a worker's `fail`
+    /// and an expired lease, a worker lost without a word, both count).
     #[arg(long, default_value_t = 3)]
     max_attempts: i64,
     /// Largest grid accepted.
@@ -287,9 +297,19 @@ struct ServeArgs {
     /// Largest JSON body, bytes.
     #[arg(long, default_value_t = 1 << 20)]
     max_body_bytes: usize,
-    /// Largest checkpoint upload, bytes.
-    #[arg(long, default_value_t = 1 << 30)]
+    /// Largest checkpoint upload, bytes (at most SQLite's blob limit, 1e9).
+    #[arg(long, default_value_t = 512 << 20)]
     max_checkpoint_bytes: usize,
+    /// Largest bed a run may have, grains (about 1.5 kB of worker memory each); bigger
+    /// specs are refused at submit.
+    #[arg(long, default_value_t = 2e6)]
+    max_grains_per_run: f64,
+    /// Largest grains x penetration steps a run may take (a paper-size run is ~3e12).
+    #[arg(long, default_value_t = 1e13)]
+    max_particle_steps_per_run: f64,
+    /// Largest total of the run specs one sweep stores, bytes (each run keeps its spec).
+    #[arg(long, default_value_t = 64 << 20)]
+    max_sweep_bytes: usize,
 }
 
 #[derive(clap::Args)]
@@ -532,6 +552,20 @@ fn cmd_serve(a: ServeArgs) -> Result<()> {
     if lease.is_zero() {
         bail!("--lease-seconds must be > 0");
     }
+    if a.max_checkpoint_bytes >= demsweep::api::SQLITE_MAX_BLOB {
+        bail!(
+            "--max-checkpoint-bytes must be below SQLite's blob limit of {} bytes",
+            demsweep::api::SQLITE_MAX_BLOB
+        );
+    }
+    for (flag, v) in [
+        ("--max-grains-per-run", a.max_grains_per_run),
+        ("--max-particle-steps-per-run", a.max_particle_steps_per_run),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            bail!("{flag} must be a finite number > 0");
+        }
+    }
     let cfg = demsweep::api::ServerConfig {
         db: a.db,
         listen: a.listen,
@@ -540,6 +574,9 @@ fn cmd_serve(a: ServeArgs) -> Result<()> {
         max_runs_per_sweep: a.max_runs_per_sweep,
         max_body_bytes: a.max_body_bytes,
         max_checkpoint_bytes: a.max_checkpoint_bytes,
+        max_grains_per_run: a.max_grains_per_run,
+        max_particle_steps_per_run: a.max_particle_steps_per_run,
+        max_sweep_bytes: a.max_sweep_bytes,
     };
     runtime()?.block_on(demsweep::api::serve(cfg))?;
     Ok(())
@@ -775,6 +812,7 @@ fn cmd_run(
         &spec,
         bed,
         RunOptions {
+            restart_on_bad_checkpoint: false,
             checkpoint_every,
             checkpoint_path: Some(checkpoint_path.clone()),
             resume: resume_bytes,
@@ -1059,27 +1097,29 @@ fn cmd_table(command: TableCommand) -> Result<()> {
         }
         TableCommand::Field {
             field,
-            sweep: Some(id),
-            format,
-            remote,
-            ..
-        } => {
-            let c = client(&remote)?;
-            let path = format!("/api/v1/tables/field?sweep={id}&field={field}&format={format}");
-            let table = runtime()?.block_on(c.get_text(&path, "*/*"))?;
-            print!("{table}");
-            if !table.ends_with('\n') {
-                println!();
-            }
-            Ok(())
-        }
-        TableCommand::Field {
-            field,
             dirs,
+            sweep,
             format,
-            ..
+            plot,
+            x_scale,
+            x_label,
+            remote,
         } => {
-            let t = field_table(&run_summaries(&dirs)?, &field);
+            let t: demsweep::analysis::FieldTable = match sweep {
+                Some(id) => {
+                    let c = client(&remote)?;
+                    let path = format!(
+                        "/api/v1/tables/field?sweep={id}&field={}&format=json",
+                        demsweep::client::query_value(&field)
+                    );
+                    let text = runtime()?.block_on(c.get_text(&path, "application/json"))?;
+                    serde_json::from_str(&text).context("the server's field table")?
+                }
+                None => field_table(&run_summaries(&dirs)?, &field),
+            };
+            if let Some(path) = &plot {
+                plot_field(path, &t, x_scale, x_label.as_deref().unwrap_or(&field))?;
+            }
             print_table(
                 &format,
                 || t.to_markdown(),

@@ -237,6 +237,10 @@ pub struct RunOptions<'a> {
     pub checkpoint_path: Option<PathBuf>,
     /// Resume from these checkpoint bytes.
     pub resume: Option<(&'a Path, Vec<u8>)>,
+    /// When the checkpoint cannot be resumed (corrupt, of another solver version or spec):
+    /// start over from the bed instead of failing. A worker does (the server's copy may be
+    /// of an older solver); `demsweep run --resume FILE` does not (the user named the file).
+    pub restart_on_bad_checkpoint: bool,
     /// Steps between two calls of the observer.
     pub chunk_steps: u64,
 }
@@ -259,18 +263,29 @@ pub fn run_penetration(
     opts: RunOptions,
     mut observe: impl FnMut(&Progress, &Penetration) -> Control,
 ) -> Result<RunOutcome, RunError> {
-    let resumed = opts.resume.is_some();
-    if !resumed {
-        require_rest(&bed)?;
-    }
-    let mut pen = match opts.resume {
-        Some((path, bytes)) => {
-            Penetration::resume(spec, &bytes).map_err(|source| RunError::Checkpoint {
-                path: path.to_path_buf(),
-                source,
-            })?
+    let resumed_pen = match opts.resume {
+        Some((path, bytes)) => match Penetration::resume(spec, &bytes) {
+            Ok(pen) => Some(pen),
+            Err(source) if opts.restart_on_bad_checkpoint => {
+                tracing::warn!(path = %path.display(), error = %source, "checkpoint unusable: starting over from the bed");
+                None
+            }
+            Err(source) => {
+                return Err(RunError::Checkpoint {
+                    path: path.to_path_buf(),
+                    source,
+                })
+            }
+        },
+        None => None,
+    };
+    let resumed = resumed_pen.is_some();
+    let mut pen = match resumed_pen {
+        Some(pen) => pen,
+        None => {
+            require_rest(&bed)?;
+            Penetration::new(spec, bed)
         }
-        None => Penetration::new(spec, bed),
     };
     let start = Instant::now();
     let start_steps = pen.progress().steps_done;
@@ -404,6 +419,7 @@ mod tests {
         bed.report.ke_over_pe = 3.2e-4;
         let spec = crate::dem::testbed::small_spec();
         let opts = RunOptions {
+            restart_on_bad_checkpoint: false,
             checkpoint_every: None,
             checkpoint_path: None,
             resume: None,

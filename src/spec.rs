@@ -714,7 +714,12 @@ fn regular_polygon(n: usize, area: f64) -> Vec<[f64; 2]> {
         .collect()
 }
 
-/// Checks a user polygon (finite, ≥ 3 vertices, strictly convex), orients it
+/// Most vertices of a user polygon: the contact test visits every side of the prism for every
+/// grain near it, and each run stores its spec (a 5,000-vertex polygon once made one sweep
+/// write 712 MB).
+pub const MAX_POLYGON_VERTICES: usize = 64;
+
+/// Checks a user polygon (finite, 3 to [`MAX_POLYGON_VERTICES`] vertices, strictly convex), orients it
 /// counter-clockwise, moves its centroid to the origin and scales it to `area`.
 fn normalise_polygon(v: &[[f64; 2]], area: f64) -> Result<Vec<[f64; 2]>, SpecError> {
     const FIELD: &str = "intruder.vertices";
@@ -722,6 +727,12 @@ fn normalise_polygon(v: &[[f64; 2]], area: f64) -> Result<Vec<[f64; 2]>, SpecErr
         return Err(SpecError::rule(
             FIELD,
             "a polygon needs at least 3 vertices",
+        ));
+    }
+    if v.len() > MAX_POLYGON_VERTICES {
+        return Err(SpecError::rule(
+            FIELD,
+            format!("a polygon has at most {MAX_POLYGON_VERTICES} vertices (a circle is shape = \"cylinder\")"),
         ));
     }
     if v.iter().any(|p| !p[0].is_finite() || !p[1].is_finite()) {
@@ -909,6 +920,21 @@ mod tests {
                 "[intruder]\nshape = \"polygon\"\nvertices = [[0,0],[2,0],[1,0.2],[2,2],[0,2]]\n"
             ),
             "intruder.vertices"
+        );
+        let many: Vec<String> = (0..65)
+            .map(|k| {
+                let a = k as f64 / 65.0 * std::f64::consts::TAU;
+                format!("[{}, {}]", a.cos(), a.sin())
+            })
+            .collect();
+        let spec = format!(
+            "[intruder]\nshape = \"polygon\"\nvertices = [{}]\n",
+            many.join(", ")
+        );
+        assert_eq!(
+            field_of(&spec),
+            "intruder.vertices",
+            "65 vertices: above the limit"
         );
         assert_eq!(field_of("[intruder]\nshape = \"star\"\n"), "intruder.shape");
         assert_eq!(field_of("[solver]\ndamping = \"none\"\n"), "solver.damping");

@@ -26,7 +26,9 @@ pub struct SweepSpec {
     #[serde(default = "empty_object")]
     pub base: Value,
     /// Dotted field path → the values it takes. Keys expand in sorted order, the last key
-    /// varying fastest, so the run order is a function of the spec alone.
+    /// varying fastest, so the run order is a function of the spec alone. A key of several
+    /// paths joined by `+` (`"bed.width+bed.length"`) sets all of them to each value: one
+    /// axis of the grid, not a product (a square box of varying size).
     #[serde(default)]
     pub grid: BTreeMap<String, Vec<Value>>,
     /// Simulate again even when a run's parameter hash already has a result.
@@ -89,13 +91,16 @@ impl SweepSpec {
     /// Parses a JSON body (`POST /api/v1/sweeps`).
     pub fn from_json(text: &str) -> Result<Self, SweepError> {
         let mut de = serde_json::Deserializer::from_str(text);
-        serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let sweep = serde_path_to_error::deserialize(&mut de).map_err(|e| {
             let path = e.path().to_string();
             SweepError::new(
                 if path == "." { "sweep" } else { &path },
                 e.inner().to_string(),
             )
-        })
+        })?;
+        de.end()
+            .map_err(|e| SweepError::new("sweep", format!("one JSON value only: {e}")))?;
+        Ok(sweep)
     }
 
     /// Number of runs of the grid (product of the value counts; 1 for an empty grid).
@@ -126,10 +131,10 @@ impl SweepSpec {
             return Err(SweepError::new("grid.\"bed.packing\"", NO_PACKING));
         }
         for (key, values) in &self.grid {
-            if key.split('.').any(str::is_empty) {
+            if key.split('+').any(|p| p.split('.').any(str::is_empty)) {
                 return Err(SweepError::new(
                     format!("grid.\"{key}\""),
-                    "must be a dotted field path such as material.friction_pp",
+                    "must be a dotted field path such as material.friction_pp, or several joined by + (bed.width+bed.length)",
                 ));
             }
             if values.is_empty() {
@@ -151,10 +156,10 @@ impl SweepSpec {
             for (i, v) in values.iter().enumerate() {
                 let field = format!("grid.\"{key}\"[{i}]");
                 let mut doc = self.base.clone();
-                set_path(&mut doc, key, v.clone()).map_err(|rule| SweepError::new(&field, rule))?;
+                set_paths(&mut doc, key, v).map_err(|rule| SweepError::new(&field, rule))?;
                 let raw = raw_from_value(&doc, |p| format!("{field} ({p})"))?;
                 if let Err(e) = RunSpec::from_raw(raw) {
-                    if e.field() == Some(key.as_str()) {
+                    if e.field().is_some_and(|f| key.split('+').any(|p| p == f)) {
                         return Err(SweepError::new(field, rule_of(&e)));
                     }
                 }
@@ -175,15 +180,15 @@ impl SweepSpec {
             let mut params = BTreeMap::new();
             for (k, key) in keys.iter().enumerate() {
                 let v = self.grid[*key][choice[k]].clone();
-                set_path(&mut doc, key, v.clone())
+                set_paths(&mut doc, key, &v)
                     .map_err(|rule| SweepError::new(format!("grid.\"{key}\""), rule))?;
                 params.insert((*key).clone(), v);
             }
             let raw = raw_from_value(&doc, |p| format!("run {index} ({p})"))?;
             let spec = RunSpec::from_raw(raw).map_err(|e| {
                 let field = e.field().unwrap_or("");
-                let name = match keys.iter().position(|k| k.as_str() == field) {
-                    Some(k) => format!("grid.\"{field}\"[{}]", choice[k]),
+                let name = match keys.iter().position(|k| k.split('+').any(|p| p == field)) {
+                    Some(k) => format!("grid.\"{}\"[{}]", keys[k], choice[k]),
                     None => format!("base.{field}"),
                 };
                 SweepError::new(
@@ -227,6 +232,12 @@ fn raw_from_value(doc: &Value, name: impl Fn(&str) -> String) -> Result<RawRunSp
         }
         SweepError::new(name(&path), rule)
     })
+}
+
+/// Sets every dotted path of a grid key (`a.b` or `a.b+c.d`) to `value`.
+fn set_paths(doc: &mut Value, key: &str, value: &Value) -> Result<(), String> {
+    key.split('+')
+        .try_for_each(|path| set_path(doc, path, value.clone()))
 }
 
 /// Sets `doc[a][b]… = value` for the dotted `path`, creating tables on the way.
@@ -315,6 +326,39 @@ intruder = { radius = 0.0045, height = 0.008, velocity = 0.05 }
         assert!(e.to_string().contains("demsweep run"), "{e}");
     }
 
+    /// A `+` key is one axis: both sides of the box take each width, and an error names
+    /// the joined key.
+    #[test]
+    fn a_joined_key_sets_every_path_to_each_value() {
+        let s = SweepSpec::from_toml(
+            &BASE.replace("[grid]", "[grid]\n\"bed.width+bed.length\" = [0.026, 0.03]"),
+        )
+        .unwrap();
+        let runs = s.expand(100).unwrap();
+        assert_eq!(runs.len(), 12);
+        for r in &runs {
+            assert_eq!(r.spec.bed.width, r.spec.bed.length);
+        }
+        assert_eq!(runs[0].spec.bed.width, 0.026);
+        // keys sorted: bed.seed, bed.width+bed.length, material.friction_pp (fastest)
+        assert_eq!(runs[3].spec.bed.length, 0.03);
+        assert_eq!(
+            runs[3].params["bed.width+bed.length"],
+            serde_json::json!(0.03)
+        );
+        let bad = SweepSpec::from_toml(&BASE.replace(
+            "[grid]",
+            "[grid]\n\"bed.width+bed.length\" = [0.026, -0.03]",
+        ))
+        .unwrap();
+        let e = bad.expand(100).unwrap_err();
+        assert_eq!(e.field, "grid.\"bed.width+bed.length\"[1]", "{e}");
+        let empty =
+            SweepSpec::from_toml(&BASE.replace("[grid]", "[grid]\n\"bed.width+\" = [0.03]"))
+                .unwrap();
+        assert!(empty.expand(100).is_err());
+    }
+
     #[test]
     fn json_and_toml_agree() {
         let t = SweepSpec::from_toml(BASE).unwrap();
@@ -322,5 +366,7 @@ intruder = { radius = 0.0045, height = 0.008, velocity = 0.05 }
         assert_eq!(t, j);
         let e = SweepSpec::from_json(r#"{"name":"x","bogus":1}"#).unwrap_err();
         assert!(e.to_string().contains("bogus"), "{e}");
+        let e = SweepSpec::from_json(r#"{"name":"x"} xx"#).unwrap_err();
+        assert!(e.to_string().contains("one JSON value"), "{e}");
     }
 }

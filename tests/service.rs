@@ -585,7 +585,7 @@ fn killed_server_restarts_on_the_same_file_and_the_sweep_completes() {
 #[test]
 fn stale_completion_is_refused_and_cancel_stops_runs() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let srv = Server::start("protocol", &["--lease-seconds", "1", "--max-attempts", "2"]);
+    let srv = Server::start("protocol", &["--lease-seconds", "1", "--max-attempts", "3"]);
     let id = srv.submit(&json!({ "name": "p", "base": base(0.05),
                                   "grid": { "material.friction_pp": [0.1, 0.9] } }));
     let claim = |name: &str| {
@@ -611,7 +611,8 @@ fn stale_completion_is_refused_and_cancel_stops_runs() {
         &json!({}),
     );
     assert_eq!(code, 409);
-    // Failures: after --max-attempts the run is failed with its last error.
+    // Failures: after --max-attempts (a's expired lease was the first) the run is failed
+    // with its last error.
     let lb = b["lease"].as_str().unwrap();
     let (code, v) = srv.post(
         &format!("/api/v1/leases/{lb}/fail"),
@@ -685,6 +686,434 @@ fn stale_completion_is_refused_and_cancel_stops_runs() {
         .unwrap()
         .clone();
     assert_eq!(w["running"], json!([]), "{workers}");
+}
+
+/// A worker that dies without a word (OOM-killed) is a failed attempt: its expired lease
+/// counts like `/fail`, so the run ends `failed` after --max-attempts instead of hopping from
+/// worker to worker. And a cancelled sweep finishes whatever its lease holders do: release,
+/// fail or expiry of a cancelled sweep's lease cancels the run.
+#[test]
+fn expired_leases_are_failed_attempts_and_cancelled_sweeps_finish() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("expiry", &["--lease-seconds", "1", "--max-attempts", "2"]);
+    let claim = |name: &str| {
+        let (code, v) = srv.post("/api/v1/leases", &srv.work, &json!({ "worker": name }));
+        assert_eq!(code, 200, "{v}");
+        v
+    };
+    let expire = || std::thread::sleep(Duration::from_millis(1300));
+    let id = srv.submit(&json!({ "name": "e", "base": base(0.05),
+                                  "grid": { "material.friction_pp": [0.1, 0.9] } }));
+    let a = claim("a");
+    expire();
+    let b = claim("b");
+    assert_eq!(a["run_id"], b["run_id"], "the lost run is queued again");
+    let run = srv.get(&format!("/api/v1/runs/{}", a["run_id"]));
+    assert_eq!(
+        (run["failures"].clone(), run["attempts"].clone()),
+        (json!(1), json!(2)),
+        "{run}"
+    );
+    expire();
+    let c = claim("c");
+    assert_ne!(
+        c["run_id"], a["run_id"],
+        "two lost leases: the run is failed, not leased again"
+    );
+    let run = srv.get(&format!("/api/v1/runs/{}", a["run_id"]));
+    assert_eq!(run["state"], "failed", "{run}");
+    assert_eq!(run["failures"], 2, "{run}");
+    assert!(
+        run["last_error"]
+            .as_str()
+            .unwrap()
+            .contains("lease expired"),
+        "{run}"
+    );
+
+    // Cancel while c holds the other run; c then gives it back: cancelled, the sweep finished.
+    let (code, _) = srv.post(
+        &format!("/api/v1/sweeps/{id}/cancel"),
+        &srv.submit,
+        &json!({}),
+    );
+    assert_eq!(code, 200);
+    let lc = c["lease"].as_str().unwrap();
+    let (code, v) = srv.post(
+        &format!("/api/v1/leases/{lc}/release"),
+        &srv.work,
+        &json!({}),
+    );
+    assert_eq!(code, 200, "{v}");
+    let v = srv.get(&format!("/api/v1/sweeps/{id}"));
+    assert_eq!(
+        (
+            n(&v, "failed"),
+            n(&v, "cancelled"),
+            n(&v, "queued"),
+            n(&v, "leased")
+        ),
+        (1, 1, 0, 0),
+        "{v}"
+    );
+    assert_eq!(v["finished"], true, "{v}");
+
+    // A fail after the cancel cancels too.
+    let id2 = srv.submit(&json!({ "name": "f", "base": base(0.05) }));
+    let d = claim("d");
+    srv.post(
+        &format!("/api/v1/sweeps/{id2}/cancel"),
+        &srv.submit,
+        &json!({}),
+    );
+    let ld = d["lease"].as_str().unwrap();
+    let (code, v) = srv.post(
+        &format!("/api/v1/leases/{ld}/fail"),
+        &srv.work,
+        &json!({ "error": "x" }),
+    );
+    assert_eq!((code, v["state"].clone()), (200, json!("cancelled")), "{v}");
+
+    // And so does an expiry: the holder vanished after the cancel.
+    let id3 = srv.submit(&json!({ "name": "g", "base": base(0.06) }));
+    claim("e");
+    srv.post(
+        &format!("/api/v1/sweeps/{id3}/cancel"),
+        &srv.submit,
+        &json!({}),
+    );
+    expire();
+    let (code, _) = srv
+        .http(
+            "POST",
+            "/api/v1/leases",
+            Some(&srv.work),
+            Some("{\"worker\":\"f\"}"),
+        )
+        .unwrap();
+    assert_eq!(code, 204, "nothing left to lease");
+    for sweep in [id2, id3] {
+        let v = srv.get(&format!("/api/v1/sweeps/{sweep}"));
+        assert_eq!(
+            (n(&v, "cancelled"), v["finished"].clone()),
+            (1, json!(true)),
+            "{v}"
+        );
+    }
+}
+
+/// Faults 10 and 12: a heartbeat's progress is checked (a negative step count once gave a
+/// sweep progress of -50), worker names are bounded, and no lease token reaches the log.
+#[test]
+fn impossible_progress_and_names_are_refused_and_leases_stay_out_of_the_log() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("progress", &[]);
+    let id = srv.submit(&json!({ "name": "p", "base": base(0.05) }));
+    // Fault 11 (in part): unknown run filters and states are refused, not answered empty.
+    for (query, field) in [
+        ("material.frction_pp=0.3", "material.frction_pp"),
+        ("state=finished", "state"),
+    ] {
+        let (code, body) = srv
+            .http(
+                "GET",
+                &format!("/api/v1/runs?sweep={id}&{query}"),
+                Some(&srv.submit),
+                None,
+            )
+            .unwrap();
+        let v: Value = serde_json::from_str(&body).unwrap();
+        assert_eq!(
+            (code, v["field"].clone()),
+            (422, json!(field)),
+            "{query}: {body}"
+        );
+    }
+    let page = srv.get(&format!("/api/v1/runs?sweep={id}&limit=1&state=queued"));
+    assert_eq!(
+        (
+            page["total"].clone(),
+            page["items"].as_array().unwrap().len()
+        ),
+        (json!(1), 1),
+        "{page}"
+    );
+    let filtered = srv.get(&format!("/api/v1/runs?sweep={id}&intruder.velocity=0.05"));
+    assert_eq!(filtered["total"], 1, "{filtered}");
+    let long = "w".repeat(1000);
+    let (code, v) = srv.post("/api/v1/leases", &srv.work, &json!({ "worker": long }));
+    assert_eq!((code, v["field"].clone()), (422, json!("worker")), "{v}");
+    let (code, v) = srv.post(
+        "/api/v1/leases",
+        &srv.work,
+        &json!({ "worker": "a", "threads": 0 }),
+    );
+    assert_eq!((code, v["field"].clone()), (422, json!("threads")), "{v}");
+    let (code, lease) = srv.post("/api/v1/leases", &srv.work, &json!({ "worker": "a" }));
+    assert_eq!(code, 200, "{lease}");
+    let token = lease["lease"].as_str().unwrap().to_string();
+    let beat = |body: Value| {
+        srv.post(
+            &format!("/api/v1/leases/{token}/heartbeat"),
+            &srv.work,
+            &body,
+        )
+    };
+    for (body, field) in [
+        (json!({ "steps_done": -1000 }), "steps_done"),
+        (json!({ "steps_done": 10, "steps_total": 5 }), "steps_done"),
+        (json!({ "depth_m": -0.001 }), "depth_m"),
+        (json!({ "eta_s": -1.0 }), "eta_s"),
+    ] {
+        let (code, v) = beat(body.clone());
+        assert_eq!(
+            (code, v["field"].clone()),
+            (422, json!(field)),
+            "{body}: {v}"
+        );
+    }
+    let (code, v) = beat(json!({ "steps_done": 5, "steps_total": 10, "depth_m": 0.001 }));
+    assert_eq!((code, v["action"].clone()), (200, json!("continue")), "{v}");
+    let v = srv.get(&format!("/api/v1/sweeps/{id}"));
+    let progress = v["progress"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&progress), "{v}");
+    // Fault 7: a result that is not a whole run is refused before it can answer later sweeps.
+    let record = json!({
+        "grains": 1800, "steps": 50000, "dt_s": 7.6e-6, "solid_fraction": 0.59,
+        "surface_z_m": 0.02, "inertial_number": 0.01, "inertial_warning": true,
+        "solver_version": "x", "spec_hash": "x", "neighbor_rebuilds": 3,
+        "effective_restitution": 0.5,
+        "bed": { "grains": 1800, "preparation": "poured", "preparation_friction": 0.5,
+                 "solid_fraction": 0.59, "fill_height_m": 0.022, "wall_weight_share": 0.1,
+                 "settle_steps": 1000, "pours": 1, "ke_over_pe": 1e-7, "at_rest": true,
+                 "max_displacement_m": null },
+        "wall_s": 1.0, "particle_steps_per_s": 1e7, "threads": 1, "bed_source": "Cache",
+        "bed_wall_s": 0.0, "resumed": false
+    });
+    let header = "depth_m,f_bottom_n,f_lat_normal_n,f_lat_tangential_n,f_lateral_z_n,f_total_z_n,f_rim_z_n\n";
+    let half = format!("{header}-0.001,0,0,0,0,0,0\n0.002,1,0,0,0,1,0\n");
+    for curve in [header.to_string(), half] {
+        let (code, v) = srv.post(
+            &format!("/api/v1/leases/{token}/complete"),
+            &srv.work,
+            &json!({ "curve_csv": curve, "record": record }),
+        );
+        assert_eq!((code, v["field"].clone()), (422, json!("curve_csv")), "{v}");
+    }
+    let mut dense = record.clone();
+    dense["solid_fraction"] = json!(0.9);
+    let whole: String = (0..=36)
+        .map(|k| format!("{},1,0,0,0,1,0\n", -0.001 + k as f64 * 0.00025))
+        .collect();
+    let (code, v) = srv.post(
+        &format!("/api/v1/leases/{token}/complete"),
+        &srv.work,
+        &json!({ "curve_csv": format!("{header}{whole}"), "record": dense }),
+    );
+    assert_eq!(
+        (code, v["field"].clone()),
+        (422, json!("record.solid_fraction")),
+        "{v}"
+    );
+    let run = srv.get(&format!("/api/v1/runs/{}", lease["run_id"]));
+    assert_eq!(run["state"], "leased", "nothing was stored: {run}");
+
+    let (code, v) = srv.post(
+        &format!("/api/v1/leases/{token}/fail"),
+        &srv.work,
+        &json!({ "error": "x" }),
+    );
+    assert_eq!(code, 200, "{v}");
+    let log = std::fs::read_to_string(srv.dir.join("server.log")).unwrap();
+    assert!(
+        log.contains("run attempt failed"),
+        "the log is written: {log}"
+    );
+    assert!(!log.contains(&token), "a lease token is a secret: {log}");
+}
+
+/// Fault 8: a stored checkpoint that cannot be loaded (corrupt, or of another solver
+/// version) is dropped and the run starts over from its bed, instead of failing every attempt.
+#[test]
+fn an_unusable_checkpoint_restarts_the_run_from_its_bed() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("badckpt", &["--max-attempts", "1"]);
+    let id = srv.submit(&json!({ "name": "b", "base": base(0.05) }));
+    let (code, lease) = srv.post("/api/v1/leases", &srv.work, &json!({ "worker": "x" }));
+    assert_eq!(code, 200, "{lease}");
+    let token = lease["lease"].as_str().unwrap();
+    let (code, body) = srv
+        .http(
+            "PUT",
+            &format!("/api/v1/leases/{token}/checkpoint?steps_done=10"),
+            Some(&srv.work),
+            Some("not a checkpoint at all"),
+        )
+        .unwrap();
+    assert_eq!(code, 204, "{body}");
+    let (code, v) = srv.post(
+        &format!("/api/v1/leases/{token}/release"),
+        &srv.work,
+        &json!({}),
+    );
+    assert_eq!((code, v["state"].clone()), (200, json!("queued")), "{v}");
+    let _w = srv.worker("w", &[]);
+    let v = srv.wait_sweep(id, 120, all_settled);
+    assert_eq!(n(&v, "done"), 1, "{v}");
+    let run = &srv.runs(id)[0];
+    assert_eq!(run["failures"], 0, "{run}");
+    let full = srv.get(&format!("/api/v1/runs/{}", run["id"]));
+    assert_eq!(full["metrics"]["resumed"], false, "{full}");
+    let log = std::fs::read_to_string(srv.dir.join("w.log")).unwrap();
+    assert!(log.contains("checkpoint unusable"), "{log}");
+}
+
+/// One response read off a kept-alive connection: (status, lower-cased head, body).
+fn read_response(s: &mut TcpStream) -> (u16, String, String) {
+    let mut raw = Vec::new();
+    let mut byte = [0u8; 1];
+    while !raw.ends_with(b"\r\n\r\n") {
+        assert_eq!(s.read(&mut byte).unwrap(), 1, "connection closed mid-head");
+        raw.push(byte[0]);
+    }
+    let head = String::from_utf8_lossy(&raw).to_ascii_lowercase();
+    let len: usize = head
+        .lines()
+        .find_map(|l| l.strip_prefix("content-length:"))
+        .map_or(0, |v| v.trim().parse().unwrap());
+    let mut body = vec![0u8; len];
+    s.read_exact(&mut body).unwrap();
+    let status = head.split_whitespace().nth(1).unwrap().parse().unwrap();
+    (status, head, String::from_utf8_lossy(&body).to_string())
+}
+
+/// Fault 9: a body that arrives in a second packet, on a route that needs none or after an
+/// early 401, once made the server drop the kept-alive connection without a word. Now the
+/// body is read (the connection serves the next request) or the answer says `close`.
+#[test]
+fn a_late_body_keeps_the_connection_usable_or_closes_it_openly() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("keepalive", &[]);
+    let id = srv.submit(&json!({ "name": "k", "base": base(0.05) }));
+    let send = |s: &mut TcpStream, head: String, body: &str| {
+        s.write_all(head.as_bytes()).unwrap();
+        s.flush().unwrap();
+        std::thread::sleep(Duration::from_millis(150));
+        s.write_all(body.as_bytes()).unwrap();
+    };
+    let request = |path: &str, token: Option<&str>, body: &str| {
+        let auth = token.map_or(String::new(), |t| format!("Authorization: Bearer {t}\r\n"));
+        format!(
+            "POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n{auth}Content-Type: application/json\r\n\
+             Content-Length: {}\r\n\r\n",
+            body.len()
+        )
+    };
+    let mut s = TcpStream::connect(("127.0.0.1", srv.port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    let body = "{\"reason\": \"a body the route does not need\"}";
+    send(
+        &mut s,
+        request(
+            &format!("/api/v1/sweeps/{id}/cancel"),
+            Some(&srv.submit),
+            body,
+        ),
+        body,
+    );
+    let (code, _, text) = read_response(&mut s);
+    assert_eq!(code, 200, "{text}");
+    s.write_all(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+        .unwrap();
+    let (code, _, text) = read_response(&mut s);
+    assert_eq!(
+        code, 200,
+        "the same connection serves the next request: {text}"
+    );
+
+    let mut s = TcpStream::connect(("127.0.0.1", srv.port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    send(&mut s, request("/api/v1/sweeps", None, body), body);
+    let (code, head, _) = read_response(&mut s);
+    assert_eq!(code, 401);
+    assert!(head.contains("connection: close"), "{head}");
+}
+
+/// Fault 4: specs a worker could never finish (a 100 m box, v = 1e-300 m/s, a time step of
+/// 1e-300 of the critical one, absurd moduli and densities) are refused at submit with the
+/// field, the estimate and the server flag, and nothing is queued.
+#[test]
+fn runs_beyond_the_servers_budget_are_refused_at_submit() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start(
+        "budget",
+        &["--max-grains-per-run", "1e6", "--max-sweep-bytes", "200000"],
+    );
+    let cases = [
+        (
+            json!({ "bed": { "width": 100.0, "length": 100.0 } }),
+            "bed",
+            "--max-grains-per-run",
+        ),
+        (
+            json!({ "intruder": { "velocity": 1e-300 } }),
+            "intruder.velocity",
+            "particle-steps",
+        ),
+        (
+            json!({ "solver": { "time_step_factor": 1e-300 } }),
+            "intruder.velocity",
+            "time_step_factor",
+        ),
+        (
+            json!({ "material": { "youngs_modulus": 1.7e308 } }),
+            "intruder.velocity",
+            "particle-steps",
+        ),
+        (
+            json!({ "material": { "density": 5e-324 } }),
+            "intruder.velocity",
+            "particle-steps",
+        ),
+    ];
+    for (change, field, says) in cases {
+        let mut spec = base(0.05);
+        for (table, fields) in change.as_object().unwrap() {
+            for (k, v) in fields.as_object().unwrap() {
+                spec[table][k] = v.clone();
+            }
+        }
+        let (code, v) = srv.post(
+            "/api/v1/sweeps",
+            &srv.submit,
+            &json!({ "name": "b", "base": spec }),
+        );
+        assert_eq!(
+            (code, v["field"].clone()),
+            (422, json!(field)),
+            "{change}: {v}"
+        );
+        assert!(v["rule"].as_str().unwrap().contains(says), "{change}: {v}");
+    }
+    // Fault 1: the bytes one submit stores are bounded (each run keeps its spec).
+    let seeds: Vec<i64> = (1..=400).collect();
+    let (code, v) = srv.post(
+        "/api/v1/sweeps",
+        &srv.submit,
+        &json!({ "name": "many", "base": base(0.05), "grid": { "bed.seed": seeds } }),
+    );
+    assert_eq!((code, v["field"].clone()), (422, json!("grid")), "{v}");
+    assert!(
+        v["rule"].as_str().unwrap().contains("--max-sweep-bytes"),
+        "{v}"
+    );
+    let v = srv.get("/api/v1/sweeps");
+    assert_eq!(v["total"], 0, "nothing queued: {v}");
+    // the paper's own bed is within the default budget
+    let paper = json!({ "name": "p", "base": {} });
+    let (code, v) = srv.post("/api/v1/sweeps", &srv.submit, &paper);
+    assert_eq!(code, 422, "1.2e6 grains is above this server's 1e6: {v}");
+    assert!(v["rule"].as_str().unwrap().contains("GB"), "{v}");
 }
 
 #[test]
@@ -783,21 +1212,56 @@ fn auth_roles_and_bad_sweeps_answer_4xx_naming_the_field_and_queue_nothing() {
     assert_eq!((code, v["runs"].clone()), (201, json!(1)), "{v}");
 }
 
-/// The dashboard at `/`, in a real headless browser (Debian's chromium; `.ci/run` installs
-/// it): the page loads, lists the sweep and its runs, and draws the run's curve and the
-/// K(μ) chart from the live API.
-#[test]
-fn dashboard_in_a_headless_browser_shows_the_sweep_and_draws_the_charts() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let chromium = ["chromium", "chromium-browser"]
-        .into_iter()
-        .find(|c| {
+/// A headless browser for the dashboard test: chromium if installed, else Debian's
+/// package installed here (apt-get as root, or through `sudo -n`), so that the README's
+/// `cargo test --release` sets up what it needs on a bare Debian machine.
+fn find_or_install_chromium() -> &'static str {
+    let find = || {
+        ["chromium", "chromium-browser"].into_iter().find(|c| {
             Command::new(c)
                 .arg("--version")
                 .output()
                 .is_ok_and(|o| o.status.success())
         })
-        .expect("the dashboard test needs chromium: apt-get install chromium");
+    };
+    if let Some(c) = find() {
+        return c;
+    }
+    let root = Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
+    let apt = |args: &[&str]| {
+        let mut cmd = if root {
+            Command::new("apt-get")
+        } else {
+            let mut c = Command::new("sudo");
+            c.args(["-n", "apt-get"]);
+            c
+        };
+        cmd.args(args)
+            .env("DEBIAN_FRONTEND", "noninteractive")
+            .stdout(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    let installed = apt(&["update", "-q"]) && apt(&["install", "-y", "-q", "chromium"]);
+    find().unwrap_or_else(|| {
+        panic!(
+            "the dashboard test needs chromium and could not install it (apt-get {}): \
+             apt-get install chromium",
+            if installed { "ran" } else { "failed" }
+        )
+    })
+}
+
+/// The dashboard at `/`, in a real headless browser (Debian's chromium, installed by the
+/// test itself when missing): the page loads, lists the sweep and its runs, and draws the run's curve and the
+/// K(μ) chart from the live API.
+#[test]
+fn dashboard_in_a_headless_browser_shows_the_sweep_and_draws_the_charts() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let chromium = find_or_install_chromium();
     let srv = Server::start("dashboard", &[]);
     let id = srv.submit(&json!({ "name": "dash-sweep", "base": base(0.05),
                                   "grid": { "material.friction_pp": [0.3, 0.6] } }));

@@ -335,11 +335,20 @@ struct Group<'a> {
 fn group<'a>(runs: &'a [RunSummary], field: &str) -> (Vec<Group<'a>>, Vec<String>) {
     let mut skipped = Vec::new();
     let mut series: BTreeMap<String, SeriesRuns> = BTreeMap::new();
+    // `a+b` (a joined grid key): the runs where a and b are equal, by that value
+    let parts: Vec<&str> = field.split('+').collect();
     for (i, run) in runs.iter().enumerate() {
-        let Some(value) = run.params.get(field) else {
-            skipped.push(format!("run {i}: no field `{field}`"));
+        let Some(value) = run.params.get(parts[0]) else {
+            skipped.push(format!("run {i}: no field `{}`", parts[0]));
             continue;
         };
+        if let Some(other) = parts[1..]
+            .iter()
+            .find(|p| run.params.get(**p) != Some(value))
+        {
+            skipped.push(format!("run {i}: `{other}` differs from `{}`", parts[0]));
+            continue;
+        }
         if let Some(fit) = &run.fit {
             if fit.model != FitModel::Linear {
                 skipped.push(format!(
@@ -352,7 +361,7 @@ fn group<'a>(runs: &'a [RunSummary], field: &str) -> (Vec<Group<'a>>, Vec<String
         let params: BTreeMap<String, Value> = run
             .params
             .iter()
-            .filter(|(k, _)| k.as_str() != field && k.as_str() != SEED_FIELD)
+            .filter(|(k, _)| !parts.contains(&k.as_str()) && k.as_str() != SEED_FIELD)
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         let key = serde_json::to_string(&params).unwrap_or_default();
@@ -546,7 +555,8 @@ pub fn k_mu_table(runs: &[RunSummary]) -> KMuTable {
 
 /// Unit of a run-spec field, for CSV headers ("1" for dimensionless, "" for text/ids).
 pub fn field_unit(field: &str) -> &'static str {
-    match field {
+    // a joined key (`bed.width+bed.length`) has the unit of its first path
+    match field.split('+').next().unwrap_or(field) {
         "bed.width" | "bed.length" | "bed.height" | "bed.d_min" | "bed.d_max" => "m",
         "intruder.radius" | "intruder.height" | "solver.sample_travel" | "solver.skin" => "m",
         "intruder.velocity" => "m/s",
@@ -940,6 +950,38 @@ mod tests {
         let row = &s.rows[0];
         assert_eq!(row.stats.k.count, 3);
         assert!(row.stats.k.std.unwrap() > 0.0);
+    }
+
+    /// A square box of varying size (`bed.width+bed.length`, a joined grid key): one series,
+    /// one row per size; a run whose sides differ is skipped with the reason.
+    #[test]
+    fn a_joined_field_groups_square_boxes_by_their_side() {
+        let run = |side: f64, length: f64, seed: u64| {
+            let mut r = eq10_run(0.3, seed, 0.0, 0.01);
+            r.params.insert("bed.width".into(), serde_json::json!(side));
+            r.params
+                .insert("bed.length".into(), serde_json::json!(length));
+            r
+        };
+        let runs = vec![
+            run(0.06, 0.06, 1),
+            run(0.06, 0.06, 2),
+            run(0.08, 0.08, 1),
+            run(0.08, 0.1, 1),
+        ];
+        let t = field_table(&runs, "bed.width+bed.length");
+        assert_eq!(t.series.len(), 1, "{t:?}");
+        let rows = &t.series[0].rows;
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[0].value, serde_json::json!(0.06));
+        assert_eq!(rows[0].stats.n_runs, 2);
+        assert_eq!(t.n_skipped, 1);
+        assert!(
+            t.skipped[0].contains("`bed.length` differs"),
+            "{:?}",
+            t.skipped
+        );
+        assert!(t.to_csv().starts_with("series,bed.width+bed.length [m]"));
     }
 
     #[test]

@@ -14,8 +14,10 @@ use crate::store::{
 };
 use crate::sweep::{SweepError, SweepSpec};
 use axum::body::Body;
-use axum::extract::{Path, Query, State};
+use axum::extract::{FromRequestParts, Path, Query, Request, State};
+use axum::http::request::Parts;
 use axum::http::{header, HeaderMap, StatusCode};
+use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
@@ -34,13 +36,90 @@ pub struct ServerConfig {
     pub listen: SocketAddr,
     /// Lease duration, ms: a worker silent this long loses its run.
     pub lease_ms: i64,
-    /// Failures after which a run is failed with its last error.
+    /// Failures (reported or expired leases) after which a run is failed with its last error.
     pub max_attempts: i64,
     pub max_runs_per_sweep: usize,
     /// Largest JSON body, bytes.
     pub max_body_bytes: usize,
-    /// Largest checkpoint upload, bytes.
+    /// Largest checkpoint upload, bytes (below SQLite's blob limit of 1e9).
     pub max_checkpoint_bytes: usize,
+    /// Largest bed one run may have, grains (its memory is about
+    /// [`crate::dem::BYTES_PER_GRAIN`] each): a bigger spec is refused at submit, not
+    /// discovered by a worker's out-of-memory kill.
+    pub max_grains_per_run: f64,
+    /// Largest grains × penetration steps one run may take.
+    pub max_particle_steps_per_run: f64,
+    /// Largest total of the run specs one sweep stores, bytes.
+    pub max_sweep_bytes: usize,
+}
+
+/// SQLite's default limit on one blob, bytes; checkpoint uploads must stay below it.
+pub const SQLITE_MAX_BLOB: usize = 1_000_000_000;
+
+/// Refuses runs beyond the server's budget, naming the field, the estimate and the flag.
+fn check_budget(cfg: &ServerConfig, runs: &[crate::sweep::SweepRun]) -> ApiResult<()> {
+    // every run stores its full spec: bound the bytes one submit writes
+    let bytes: usize = runs
+        .iter()
+        .map(|r| r.spec.canonical_json().len() + 256)
+        .sum();
+    if bytes > cfg.max_sweep_bytes {
+        return Err(ApiError::Invalid(SweepError {
+            field: "grid".into(),
+            rule: format!(
+                "{} runs would store about {:.1} MB of specs, more than this server's limit of \
+                 {:.1} MB per sweep (--max-sweep-bytes)",
+                runs.len(),
+                bytes as f64 / 1e6,
+                cfg.max_sweep_bytes as f64 / 1e6
+            ),
+        }));
+    }
+    for run in runs {
+        let c = crate::dem::run_cost(&run.spec);
+        let at = if run.params.is_empty() {
+            String::new()
+        } else {
+            let p: Vec<String> = run
+                .params
+                .iter()
+                .map(|(k, v)| format!("{k} = {v}"))
+                .collect();
+            format!(" (run {}: {})", run.index, p.join(", "))
+        };
+        if c.grains.is_nan() || c.grains > cfg.max_grains_per_run {
+            let b = &run.spec.bed;
+            return Err(ApiError::Invalid(SweepError {
+                field: "bed".into(),
+                rule: format!(
+                    "a {} x {} x {} m bed holds about {:.3e} grains (about {:.1} GB), more than \
+                     this server's limit of {:.3e} grains per run (--max-grains-per-run){at}",
+                    b.width,
+                    b.length,
+                    b.height,
+                    c.grains,
+                    c.memory_bytes / 1e9,
+                    cfg.max_grains_per_run
+                ),
+            }));
+        }
+        if c.particle_steps.is_nan() || c.particle_steps > cfg.max_particle_steps_per_run {
+            return Err(ApiError::Invalid(SweepError {
+                field: "intruder.velocity".into(),
+                rule: format!(
+                    "(L + d_max) / (v dt) = {:.3e} steps of dt = {:.3e} s (material and \
+                     solver.time_step_factor) for {:.3e} grains: {:.3e} particle-steps, more than \
+                     this server's limit of {:.3e} per run (--max-particle-steps-per-run){at}",
+                    c.penetration_steps,
+                    c.dt_s,
+                    c.grains,
+                    c.particle_steps,
+                    cfg.max_particle_steps_per_run
+                ),
+            }));
+        }
+    }
+    Ok(())
 }
 
 /// Errors of the API, each with one HTTP status.
@@ -57,6 +136,9 @@ pub enum ApiError {
     Invalid(#[from] SweepError),
     #[error("{field}: {rule}")]
     BadRequest { field: String, rule: String },
+    /// A path or query that does not parse (400, before any handler runs).
+    #[error("{field}: {rule}")]
+    Malformed { field: String, rule: String },
     #[error("body: larger than the limit of {limit} bytes")]
     TooLarge { limit: usize },
     #[error("{0}")]
@@ -83,6 +165,7 @@ impl IntoResponse for ApiError {
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
             ApiError::Forbidden { .. } => StatusCode::FORBIDDEN,
             ApiError::Invalid(_) | ApiError::BadRequest { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::Malformed { .. } => StatusCode::BAD_REQUEST,
             ApiError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
@@ -97,7 +180,7 @@ impl IntoResponse for ApiError {
                 body["field"] = json!(e.field);
                 body["rule"] = json!(e.rule);
             }
-            ApiError::BadRequest { field, rule } => {
+            ApiError::BadRequest { field, rule } | ApiError::Malformed { field, rule } => {
                 body["field"] = json!(field);
                 body["rule"] = json!(rule);
             }
@@ -108,6 +191,17 @@ impl IntoResponse for ApiError {
             _ => {}
         }
         let mut resp = (status, Json(body)).into_response();
+        // Answered before the request body was read: the connection cannot be reused (the
+        // unread body would be taken for the next request), so say so instead of dropping it.
+        if matches!(
+            status,
+            StatusCode::UNAUTHORIZED | StatusCode::FORBIDDEN | StatusCode::PAYLOAD_TOO_LARGE
+        ) {
+            resp.headers_mut().insert(
+                header::CONNECTION,
+                header::HeaderValue::from_static("close"),
+            );
+        }
         if status == StatusCode::UNAUTHORIZED {
             resp.headers_mut().insert(
                 header::WWW_AUTHENTICATE,
@@ -205,9 +299,12 @@ pub async fn shutdown_signal() {
     tokio::select! { _ = ctrl_c => {}, _ = term => {} }
 }
 
-/// The router; public for tests that drive it in process.
+/// The router; public for tests that drive it in process. Every route under `/api/v1`
+/// but the OpenAPI document sits in a sub-router whose role is checked by a layer, before
+/// any extractor runs: a route cannot be added without its role, and a bad path or query
+/// answers 401/403 to a caller without a token, not 400.
 pub fn router(st: AppState) -> Router {
-    let api = Router::new()
+    let submit = Router::new()
         .route("/sweeps", post(create_sweep).get(list_sweeps))
         .route("/sweeps/{id}", get(get_sweep))
         .route("/sweeps/{id}/cancel", post(cancel_sweep))
@@ -217,6 +314,8 @@ pub fn router(st: AppState) -> Router {
         .route("/tables/k-mu", get(table_k_mu))
         .route("/tables/field", get(table_field))
         .route("/workers", get(list_workers))
+        .route_layer(middleware::from_fn_with_state(st.clone(), require_submit));
+    let work = Router::new()
         .route("/leases", post(claim))
         .route("/leases/{lease}/heartbeat", post(heartbeat))
         .route(
@@ -226,6 +325,10 @@ pub fn router(st: AppState) -> Router {
         .route("/leases/{lease}/complete", post(complete))
         .route("/leases/{lease}/fail", post(fail))
         .route("/leases/{lease}/release", post(release))
+        .route_layer(middleware::from_fn_with_state(st.clone(), require_work));
+    let api = Router::new()
+        .merge(submit)
+        .merge(work)
         .route("/openapi.json", get(openapi_doc));
     Router::new()
         .route("/", get(dashboard))
@@ -235,6 +338,64 @@ pub fn router(st: AppState) -> Router {
         // Bodies are read with explicit limits below; no extractor-level default.
         .layer(axum::extract::DefaultBodyLimit::disable())
         .with_state(st)
+}
+
+/// The submit role's layer (admin passes too).
+async fn require_submit(State(st): State<AppState>, req: Request, next: Next) -> Response {
+    match require(&st, req.headers(), Role::Submit).await {
+        Ok(_) => next.run(req).await,
+        Err(e) => e.into_response(),
+    }
+}
+
+/// The work role's layer (admin passes too).
+async fn require_work(State(st): State<AppState>, req: Request, next: Next) -> Response {
+    match require(&st, req.headers(), Role::Work).await {
+        Ok(_) => next.run(req).await,
+        Err(e) => e.into_response(),
+    }
+}
+
+/// Path parameters, with a rejection that is the API's JSON error (400, field "path").
+struct ApiPath<T>(T);
+
+impl<T, S> FromRequestParts<S> for ApiPath<T>
+where
+    T: serde::de::DeserializeOwned + Send,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        Path::<T>::from_request_parts(parts, state)
+            .await
+            .map(|Path(v)| ApiPath(v))
+            .map_err(|e| ApiError::Malformed {
+                field: "path".into(),
+                rule: e.body_text(),
+            })
+    }
+}
+
+/// A query string, with a rejection that is the API's JSON error (400, field "query").
+struct ApiQuery<T>(T);
+
+impl<T, S> FromRequestParts<S> for ApiQuery<T>
+where
+    T: serde::de::DeserializeOwned + Send,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        Query::<T>::from_request_parts(parts, state)
+            .await
+            .map(|Query(v)| ApiQuery(v))
+            .map_err(|e| ApiError::Malformed {
+                field: "query".into(),
+                rule: e.body_text(),
+            })
+    }
 }
 
 // ------------------------------------------------------------------------ auth & bodies
@@ -278,13 +439,16 @@ async fn read_json<T: serde::de::DeserializeOwned>(body: Body, limit: usize) -> 
 
 fn parse_json<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> ApiResult<T> {
     let mut de = serde_json::Deserializer::from_slice(bytes);
-    serde_path_to_error::deserialize(&mut de).map_err(|e| {
+    let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
         let path = e.path().to_string();
         bad(
             if path == "." { "body" } else { &path },
             e.inner().to_string(),
         )
-    })
+    })?;
+    de.end()
+        .map_err(|e| bad("body", format!("one JSON value only: {e}")))?;
+    Ok(value)
 }
 
 fn wants_csv(headers: &HeaderMap) -> bool {
@@ -435,10 +599,8 @@ fn sweep_json(row: &crate::store::SweepRow, counts: &Counts) -> ApiResult<Value>
 #[tracing::instrument(skip_all)]
 async fn create_sweep(
     State(st): State<AppState>,
-    headers: HeaderMap,
     body: Body,
 ) -> ApiResult<(StatusCode, Json<Value>)> {
-    require(&st, &headers, Role::Submit).await?;
     let bytes = read_body(body, st.cfg.max_body_bytes).await?;
     let text = std::str::from_utf8(&bytes).map_err(|_| bad("body", "must be UTF-8 JSON"))?;
     let spec = SweepSpec::from_json(text)?;
@@ -448,6 +610,7 @@ async fn create_sweep(
     let runs = tokio::task::spawn_blocking(move || spec2.expand(max))
         .await
         .map_err(|e| ApiError::Internal(e.to_string()))??;
+    check_budget(&st.cfg, &runs)?;
     let (id, cached) = st.store.create_sweep(&spec, &runs).await?;
     tracing::info!(sweep = id, runs = runs.len(), cached, "sweep created");
     Ok((
@@ -459,10 +622,8 @@ async fn create_sweep(
 #[tracing::instrument(skip_all)]
 async fn list_sweeps(
     State(st): State<AppState>,
-    headers: HeaderMap,
-    Query(page): Query<Page>,
+    ApiQuery(page): ApiQuery<Page>,
 ) -> ApiResult<Json<Value>> {
-    require(&st, &headers, Role::Submit).await?;
     let (limit, offset) = page.checked()?;
     let (rows, total) = st.store.list_sweeps(limit, offset).await?;
     let mut items = Vec::with_capacity(rows.len());
@@ -475,25 +636,24 @@ async fn list_sweeps(
     ))
 }
 
-#[tracing::instrument(skip(st, headers))]
+#[tracing::instrument(skip(st))]
 async fn get_sweep(
     State(st): State<AppState>,
-    headers: HeaderMap,
-    Path(id): Path<i64>,
+    ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Json<Value>> {
-    require(&st, &headers, Role::Submit).await?;
     let row = st.store.get_sweep(id).await?;
     let counts = st.store.sweep_counts(id).await?;
     Ok(Json(sweep_json(&row, &counts)?))
 }
 
-#[tracing::instrument(skip(st, headers))]
+#[tracing::instrument(skip(st, body))]
 async fn cancel_sweep(
     State(st): State<AppState>,
-    headers: HeaderMap,
-    Path(id): Path<i64>,
+    ApiPath(id): ApiPath<i64>,
+    body: Body,
 ) -> ApiResult<Json<Value>> {
-    require(&st, &headers, Role::Submit).await?;
+    // no body is needed, but one sent is read, so the connection stays usable
+    read_body(body, st.cfg.max_body_bytes).await?;
     let cancelled = st.store.cancel_sweep(id).await?;
     tracing::info!(sweep = id, cancelled, "sweep cancelled");
     Ok(Json(
@@ -540,6 +700,9 @@ fn run_json(r: &RunRow, full: bool) -> Value {
     v
 }
 
+/// The states a run can be in (the `state=` filter of `/runs`).
+const RUN_STATES: [&str; 5] = ["queued", "leased", "done", "failed", "cancelled"];
+
 /// Whether a stored value matches a query-string filter (numbers compare as numbers).
 fn matches(v: &Value, want: &str) -> bool {
     match v {
@@ -553,13 +716,11 @@ fn matches(v: &Value, want: &str) -> bool {
     }
 }
 
-#[tracing::instrument(skip(st, headers))]
+#[tracing::instrument(skip(st))]
 async fn list_runs(
     State(st): State<AppState>,
-    headers: HeaderMap,
-    Query(mut q): Query<BTreeMap<String, String>>,
+    ApiQuery(mut q): ApiQuery<BTreeMap<String, String>>,
 ) -> ApiResult<Json<Value>> {
-    require(&st, &headers, Role::Submit).await?;
     let sweep: i64 = q
         .remove("sweep")
         .ok_or_else(|| bad("sweep", "is required"))?
@@ -577,22 +738,50 @@ async fn list_runs(
     };
     let (limit, offset) = page.checked()?;
     let state = q.remove("state");
+    if let Some(s) = state.as_deref() {
+        if !RUN_STATES.contains(&s) {
+            return Err(bad(
+                "state",
+                format!("must be one of {}", RUN_STATES.join(", ")),
+            ));
+        }
+    }
     st.store.get_sweep(sweep).await?;
+    if q.is_empty() {
+        let (rows, total) = st
+            .store
+            .list_runs_page(sweep, state.as_deref(), limit, offset)
+            .await?;
+        let items: Vec<Value> = rows.iter().map(|r| run_json(r, false)).collect();
+        return Ok(Json(
+            json!({ "items": items, "total": total, "limit": limit, "offset": offset }),
+        ));
+    }
     let rows = st.store.list_runs(sweep, state.as_deref()).await?;
-    // Remaining keys filter on the run's full spec, by dotted path.
+    // Remaining keys filter on the run's full spec, by dotted path; a path that is no
+    // run's spec field (nor a default one) is refused: a typo once returned nothing, silently.
+    let mut known: std::collections::BTreeSet<String> = crate::analysis::table::flatten_params(
+        &serde_json::to_value(crate::spec::RawRunSpec::default()).map_err(StoreError::from)?,
+    )
+    .into_keys()
+    .collect();
     let mut kept = Vec::new();
     for r in &rows {
-        if !q.is_empty() {
-            let spec: Value = serde_json::from_str(&r.spec_json).map_err(StoreError::from)?;
-            let flat = crate::analysis::table::flatten_params(&spec);
-            let ok = q
-                .iter()
-                .all(|(k, want)| flat.get(k).is_some_and(|v| matches(v, want)));
-            if !ok {
-                continue;
-            }
+        let spec: Value = serde_json::from_str(&r.spec_json).map_err(StoreError::from)?;
+        let flat = crate::analysis::table::flatten_params(&spec);
+        let ok = q
+            .iter()
+            .all(|(k, want)| flat.get(k).is_some_and(|v| matches(v, want)));
+        known.extend(flat.into_keys());
+        if ok {
+            kept.push(r);
         }
-        kept.push(r);
+    }
+    if let Some(k) = q.keys().find(|k| !known.contains(k.as_str())) {
+        return Err(bad(
+            k,
+            "is not a run-spec field (filters are dotted fields such as material.friction_pp)",
+        ));
     }
     let total = kept.len();
     let items: Vec<Value> = kept
@@ -606,13 +795,8 @@ async fn list_runs(
     ))
 }
 
-#[tracing::instrument(skip(st, headers))]
-async fn get_run(
-    State(st): State<AppState>,
-    headers: HeaderMap,
-    Path(id): Path<i64>,
-) -> ApiResult<Json<Value>> {
-    require(&st, &headers, Role::Submit).await?;
+#[tracing::instrument(skip(st))]
+async fn get_run(State(st): State<AppState>, ApiPath(id): ApiPath<i64>) -> ApiResult<Json<Value>> {
     Ok(Json(run_json(&st.store.get_run(id).await?, true)))
 }
 
@@ -620,9 +804,8 @@ async fn get_run(
 async fn get_curve(
     State(st): State<AppState>,
     headers: HeaderMap,
-    Path(id): Path<i64>,
+    ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Response> {
-    require(&st, &headers, Role::Submit).await?;
     let csv = st
         .store
         .run_curve(id)
@@ -676,9 +859,8 @@ fn table_format(q: &TableQuery, headers: &HeaderMap) -> ApiResult<&'static str> 
 async fn table_k_mu(
     State(st): State<AppState>,
     headers: HeaderMap,
-    Query(q): Query<TableQuery>,
+    ApiQuery(q): ApiQuery<TableQuery>,
 ) -> ApiResult<Response> {
-    require(&st, &headers, Role::Submit).await?;
     let format = table_format(&q, &headers)?;
     let runs = summaries(&st, q.sweep).await?;
     let table = k_mu_table(&runs);
@@ -698,9 +880,8 @@ async fn table_k_mu(
 async fn table_field(
     State(st): State<AppState>,
     headers: HeaderMap,
-    Query(q): Query<TableQuery>,
+    ApiQuery(q): ApiQuery<TableQuery>,
 ) -> ApiResult<Response> {
-    require(&st, &headers, Role::Submit).await?;
     let format = table_format(&q, &headers)?;
     let field = q
         .field
@@ -723,8 +904,7 @@ async fn table_field(
 // ------------------------------------------------------------------------ workers
 
 #[tracing::instrument(skip_all)]
-async fn list_workers(State(st): State<AppState>, headers: HeaderMap) -> ApiResult<Json<Value>> {
-    require(&st, &headers, Role::Submit).await?;
+async fn list_workers(State(st): State<AppState>) -> ApiResult<Json<Value>> {
     let rows = st.store.list_workers().await?;
     let now = now_ms();
     let items: Vec<Value> = rows
@@ -763,16 +943,33 @@ fn one() -> i64 {
     1
 }
 
+/// Longest worker name, bytes (names are logged and listed).
+const MAX_WORKER_NAME: usize = 128;
+
 #[tracing::instrument(skip_all)]
-async fn claim(State(st): State<AppState>, headers: HeaderMap, body: Body) -> ApiResult<Response> {
-    require(&st, &headers, Role::Work).await?;
+async fn claim(State(st): State<AppState>, body: Body) -> ApiResult<Response> {
     let b: ClaimBody = read_json(body, st.cfg.max_body_bytes).await?;
     if b.worker.trim().is_empty() {
         return Err(bad("worker", "must not be empty"));
     }
+    if b.worker.len() > MAX_WORKER_NAME || b.worker.chars().any(char::is_control) {
+        return Err(bad(
+            "worker",
+            format!("at most {MAX_WORKER_NAME} bytes, no control characters"),
+        ));
+    }
+    if !(1..=1024).contains(&b.slots) {
+        return Err(bad("slots", "must lie in 1..=1024"));
+    }
+    if !(1..=1024).contains(&b.threads) {
+        return Err(bad("threads", "must lie in 1..=1024"));
+    }
     let t0 = Instant::now();
     let worker_id = st.store.touch_worker(&b.worker, b.slots, b.threads).await?;
-    let claim = st.store.claim(worker_id, st.cfg.lease_ms).await?;
+    let claim = st
+        .store
+        .claim(worker_id, st.cfg.lease_ms, st.cfg.max_attempts)
+        .await?;
     if let Ok(mut h) = st.claims.lock() {
         h.observe(t0.elapsed().as_secs_f64());
     }
@@ -794,15 +991,14 @@ async fn claim(State(st): State<AppState>, headers: HeaderMap, body: Body) -> Ap
     .into_response())
 }
 
-#[tracing::instrument(skip(st, headers, body))]
+#[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn heartbeat(
     State(st): State<AppState>,
-    headers: HeaderMap,
-    Path(lease): Path<String>,
+    ApiPath(lease): ApiPath<String>,
     body: Body,
 ) -> ApiResult<Json<Value>> {
-    require(&st, &headers, Role::Work).await?;
     let p: HeartbeatProgress = read_json(body, st.cfg.max_body_bytes).await?;
+    p.check().map_err(|(field, rule)| bad(field, rule))?;
     match st.store.heartbeat(&lease, &p, st.cfg.lease_ms).await? {
         HeartbeatAnswer::Continue { expires_at } => Ok(Json(
             json!({ "action": "continue", "expires_at": expires_at }),
@@ -817,15 +1013,13 @@ struct CheckpointQuery {
     steps_done: i64,
 }
 
-#[tracing::instrument(skip(st, headers, body))]
+#[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn put_checkpoint(
     State(st): State<AppState>,
-    headers: HeaderMap,
-    Path(lease): Path<String>,
-    Query(q): Query<CheckpointQuery>,
+    ApiPath(lease): ApiPath<String>,
+    ApiQuery(q): ApiQuery<CheckpointQuery>,
     body: Body,
 ) -> ApiResult<StatusCode> {
-    require(&st, &headers, Role::Work).await?;
     let bytes = read_body(body, st.cfg.max_checkpoint_bytes).await?;
     st.store
         .put_checkpoint(&lease, &bytes, q.steps_done)
@@ -833,13 +1027,11 @@ async fn put_checkpoint(
     Ok(StatusCode::NO_CONTENT)
 }
 
-#[tracing::instrument(skip(st, headers))]
+#[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn get_checkpoint(
     State(st): State<AppState>,
-    headers: HeaderMap,
-    Path(lease): Path<String>,
+    ApiPath(lease): ApiPath<String>,
 ) -> ApiResult<Response> {
-    require(&st, &headers, Role::Work).await?;
     let data = st
         .store
         .get_checkpoint(&lease)
@@ -858,20 +1050,32 @@ pub struct CompleteBody {
     pub record: RunRecord,
 }
 
-#[tracing::instrument(skip(st, headers, body))]
+#[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn complete(
     State(st): State<AppState>,
-    headers: HeaderMap,
-    Path(lease): Path<String>,
+    ApiPath(lease): ApiPath<String>,
     body: Body,
 ) -> ApiResult<Json<Value>> {
-    require(&st, &headers, Role::Work).await?;
     let bytes = read_body(body, st.cfg.max_body_bytes).await?;
     // A stale lease is refused whatever it sends, before any time goes into the fit.
     let (run_id, spec_json) = st.store.lease_run(&lease).await?;
     let b: CompleteBody = parse_json(&bytes)?;
     let curve = Curve::from_csv(&b.curve_csv).map_err(|e| bad("curve_csv", e.to_string()))?;
     let spec = RunSpec::from_json(&spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
+    // A result answers every later run of the same spec: refuse one that is not a whole run.
+    curve
+        .check_whole_run(spec.intruder.height, spec.solver.sample_travel)
+        .map_err(|rule| bad("curve_csv", rule))?;
+    let m = &b.record.metrics;
+    if m.grains == 0 || m.steps == 0 {
+        return Err(bad("record.grains", "a run has grains and steps (> 0)"));
+    }
+    if !(m.solid_fraction > 0.0 && m.solid_fraction < 0.75) {
+        return Err(bad(
+            "record.solid_fraction",
+            "must lie in (0, 0.75): no sphere packing is denser",
+        ));
+    }
     if b.record.metrics.spec_hash != spec.hash() {
         return Err(bad(
             "record.spec_hash",
@@ -908,27 +1112,25 @@ struct FailBody {
     error: String,
 }
 
-#[tracing::instrument(skip(st, headers, body))]
+#[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn fail(
     State(st): State<AppState>,
-    headers: HeaderMap,
-    Path(lease): Path<String>,
+    ApiPath(lease): ApiPath<String>,
     body: Body,
 ) -> ApiResult<Json<Value>> {
-    require(&st, &headers, Role::Work).await?;
     let b: FailBody = read_json(body, st.cfg.max_body_bytes).await?;
     let state = st.store.fail(&lease, &b.error, st.cfg.max_attempts).await?;
     tracing::warn!(error = %b.error, %state, "run attempt failed");
     Ok(Json(json!({ "state": state })))
 }
 
-#[tracing::instrument(skip(st, headers))]
+#[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn release(
     State(st): State<AppState>,
-    headers: HeaderMap,
-    Path(lease): Path<String>,
+    ApiPath(lease): ApiPath<String>,
+    body: Body,
 ) -> ApiResult<Json<Value>> {
-    require(&st, &headers, Role::Work).await?;
-    st.store.release(&lease).await?;
-    Ok(Json(json!({ "state": "queued" })))
+    read_body(body, st.cfg.max_body_bytes).await?;
+    let state = st.store.release(&lease).await?;
+    Ok(Json(json!({ "state": state })))
 }

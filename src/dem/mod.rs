@@ -51,6 +51,52 @@ pub fn time_step(spec: &RunSpec) -> f64 {
     spec.solver.time_step_factor * critical_time_step(spec)
 }
 
+/// Memory of one grain in a running penetration, bytes, for estimates only: a settled bed
+/// in `demsweep bench` takes 664 B/grain (docs/performance.md, maximum resident set); a
+/// penetration adds the intruder's contacts, checkpoints and the curve, hence the margin.
+pub const BYTES_PER_GRAIN: f64 = 1500.0;
+
+/// What a run will cost before it starts: for refusing specs beyond a budget and for
+/// planning. Step counts are f64 so that absurd specs (v = 1e-300 m/s) stay representable.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RunCost {
+    /// Grains of the bed (the spec's fill height at its preparation's solid fraction).
+    pub grains: f64,
+    /// Time step, s.
+    pub dt_s: f64,
+    /// Penetration steps, (L + d_max) / (v Δt).
+    pub penetration_steps: f64,
+    /// grains × penetration steps (settling not included: it is cached per bed).
+    pub particle_steps: f64,
+    /// Estimated peak memory, bytes.
+    pub memory_bytes: f64,
+}
+
+/// The cost of a spec's run ([`RunCost`]).
+pub fn run_cost(spec: &RunSpec) -> RunCost {
+    let b = &spec.bed;
+    // bed::grain_count in f64 (a 100 m box must not wrap around usize)
+    let mu = match &b.preparation {
+        crate::spec::Preparation::Poured { friction_pp, .. } => friction_pp.get(),
+        crate::spec::Preparation::Packing { .. } => spec.material.friction_pp.get(),
+    };
+    let grains = bed::fill_fraction(mu) * b.width * b.length * b.height / b.mean_grain_volume();
+    let dt = time_step(spec);
+    let steps = (spec.intruder.height + b.d_max) / (spec.intruder.velocity * dt);
+    let steps = if steps.is_finite() {
+        steps
+    } else {
+        f64::INFINITY
+    };
+    RunCost {
+        grains,
+        dt_s: dt,
+        penetration_steps: steps,
+        particle_steps: grains * steps,
+        memory_bytes: grains * BYTES_PER_GRAIN,
+    }
+}
+
 /// β of the spec's damping form (≤ 0).
 pub fn damping_beta(spec: &RunSpec) -> f64 {
     match spec.solver.damping {

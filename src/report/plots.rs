@@ -8,14 +8,16 @@
 //! (c) [`plot_k_mu`]: mean K against μ_pp with ±1 standard deviation bars, each series' fitted
 //!     Eq. 10 branches K = lg(a + b μ) and the paper's Eq. 10;
 //! (d) [`plot_series`]: several curves on linear axes (a sweep's F_bottom against h, or its
-//!     normalised collapse F* against x).
+//!     normalised collapse F* against x);
+//! (e) [`plot_field`]: mean k ± sd against any swept field, one line per series (the
+//!     confinement study's k against W/R̃, walls and periodic).
 //!
 //! Each has a file form (`.svg` or `.png`, by extension) and an SVG-string form.
 
 use super::ReportError;
 use crate::analysis::fit::{fit_points, CurveFit, FitOptions, FitPoints};
 use crate::analysis::normalise::Normalisation;
-use crate::analysis::table::{paper_k_lg, Basis, Branch, KMuTable};
+use crate::analysis::table::{paper_k_lg, Basis, Branch, FieldTable, KMuTable};
 use crate::curve::Curve;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -586,6 +588,122 @@ pub fn plot_k_mu(path: &Path, table: &KMuTable, basis: Basis) -> Result<(), Repo
         path,
         |root| draw_k_mu(root, table, basis),
         |root| draw_k_mu(root, table, basis),
+    )
+}
+
+// ---------------------------------------------------------------------------------------
+// (e) k against any swept field
+// ---------------------------------------------------------------------------------------
+
+/// (field value, mean k, sd k) of each row of each series with a numeric value.
+fn field_points(table: &FieldTable) -> Vec<Vec<(f64, f64, f64)>> {
+    table
+        .series
+        .iter()
+        .map(|s| {
+            s.rows
+                .iter()
+                .filter_map(|r| {
+                    let x = r.value.as_f64()?;
+                    let k = r.stats.k.mean?;
+                    Some((x, k, r.stats.k.std.unwrap_or(0.0)))
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn draw_field<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    table: &FieldTable,
+    x_scale: f64,
+    x_label: &str,
+) -> Result<(), ReportError>
+where
+    DB::ErrorType: 'static,
+{
+    let points: Vec<Vec<(f64, f64, f64)>> = field_points(table)
+        .into_iter()
+        .map(|s| {
+            s.into_iter()
+                .map(|(x, k, sd)| (x * x_scale, k, sd))
+                .collect()
+        })
+        .collect();
+    let flat: Vec<(f64, f64, f64)> = points.iter().flatten().copied().collect();
+    let (x_lo, x_hi) = padded_range(flat.iter().map(|p| p.0), 0.05).ok_or_else(|| {
+        ReportError::NoData(format!("no fitted run with a numeric {}", table.field))
+    })?;
+    let (y_lo, y_hi) = padded_range(flat.iter().flat_map(|p| [p.1 - p.2, p.1 + p.2]), 0.08)
+        .ok_or_else(|| ReportError::NoData("no finite k".into()))?;
+    root.fill(&WHITE).map_err(draw_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("k against {x_label}"), ("sans-serif", 22))
+        .margin(16)
+        .x_label_area_size(48)
+        .y_label_area_size(64)
+        .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc("k (second slope of F* against h/R̃), mean ± sd")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(draw_err)?;
+    for (si, (series, pts)) in table.series.iter().zip(&points).enumerate() {
+        let color = SERIES_COLORS[si % SERIES_COLORS.len()];
+        let bar = color.stroke_width(1);
+        let cap = 0.008 * (x_hi - x_lo);
+        for &(x, k, sd) in pts {
+            let segments = [
+                vec![(x, k - sd), (x, k + sd)],
+                vec![(x - cap, k - sd), (x + cap, k - sd)],
+                vec![(x - cap, k + sd), (x + cap, k + sd)],
+            ];
+            chart
+                .draw_series(segments.into_iter().map(|s| PathElement::new(s, bar)))
+                .map_err(draw_err)?;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                pts.iter().map(|&(x, k, _)| (x, k)),
+                color.stroke_width(2),
+            ))
+            .map_err(draw_err)?;
+        chart
+            .draw_series(
+                pts.iter()
+                    .map(|&(x, k, _)| Circle::new((x, k), 4, color.filled())),
+            )
+            .map_err(draw_err)?
+            .label(series.label.clone())
+            .legend(move |(x, y)| Circle::new((x, y), 4, color.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()
+        .map_err(draw_err)?;
+    root.present().map_err(draw_err)
+}
+
+/// (e) [`plot_field`]: mean k ± sd against the swept field of a [`FieldTable`], one line per
+/// series, the field's values multiplied by `x_scale` (e.g. 1/R̃ to plot W/R̃) and labelled
+/// `x_label`. Written to `path` (`.svg` or `.png`).
+pub fn plot_field(
+    path: &Path,
+    table: &FieldTable,
+    x_scale: f64,
+    x_label: &str,
+) -> Result<(), ReportError> {
+    render_file(
+        path,
+        |root| draw_field(root, table, x_scale, x_label),
+        |root| draw_field(root, table, x_scale, x_label),
     )
 }
 

@@ -171,6 +171,36 @@ pub struct HeartbeatProgress {
     pub eta_s: Option<f64>,
 }
 
+impl HeartbeatProgress {
+    /// The rules of a progress report: depths (m) and the ETA (s) finite and >= 0, step
+    /// counts >= 0 and done <= total. Err is (field, rule).
+    pub fn check(&self) -> std::result::Result<(), (&'static str, &'static str)> {
+        for (field, v) in [
+            ("depth_m", self.depth_m),
+            ("target_depth_m", self.target_depth_m),
+            ("eta_s", self.eta_s),
+        ] {
+            if v.is_some_and(|v| !(v.is_finite() && v >= 0.0)) {
+                return Err((field, "must be a finite number >= 0"));
+            }
+        }
+        for (field, v) in [
+            ("steps_done", self.steps_done),
+            ("steps_total", self.steps_total),
+        ] {
+            if v.is_some_and(|v| v < 0) {
+                return Err((field, "must be >= 0"));
+            }
+        }
+        if let (Some(done), Some(total)) = (self.steps_done, self.steps_total) {
+            if done > total {
+                return Err(("steps_done", "must not exceed steps_total"));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// What a heartbeat tells the worker.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum HeartbeatAnswer {
@@ -408,6 +438,43 @@ impl Store {
             .await?)
     }
 
+    /// One page of a sweep's runs in grid order, with the total, paged in SQL and without
+    /// the specs and metrics (`spec_json` is empty, `metrics_json` None): a list of a
+    /// 2,000-run sweep costs one page, not 2,000 specs.
+    pub async fn list_runs_page(
+        &self,
+        sweep_id: i64,
+        state: Option<&str>,
+        limit: i64,
+        offset: i64,
+    ) -> Result<(Vec<RunRow>, i64)> {
+        let columns = RUN_COLUMNS
+            .replace("r.spec_json", "'' AS spec_json")
+            .replace("res.metrics_json", "NULL AS metrics_json");
+        let sql = format!(
+            "SELECT {columns} FROM runs r LEFT JOIN results res ON res.id = r.result_id \
+             WHERE r.sweep_id = ? AND (? IS NULL OR r.state = ?) ORDER BY r.idx LIMIT ? OFFSET ?"
+        );
+        let rows = sqlx::query_as::<_, RunRow>(&sql)
+            .bind(sweep_id)
+            .bind(state)
+            .bind(state)
+            .bind(limit)
+            .bind(offset)
+            .fetch_all(&self.pool)
+            .await?;
+        let total: i64 = sqlx::query(
+            "SELECT count(*) FROM runs WHERE sweep_id = ? AND (? IS NULL OR state = ?)",
+        )
+        .bind(sweep_id)
+        .bind(state)
+        .bind(state)
+        .fetch_one(&self.pool)
+        .await?
+        .try_get(0)?;
+        Ok((rows, total))
+    }
+
     pub async fn get_run(&self, id: i64) -> Result<RunRow> {
         let sql = format!(
             "SELECT {RUN_COLUMNS} FROM runs r LEFT JOIN results res ON res.id = r.result_id \
@@ -465,19 +532,57 @@ impl Store {
 
     // ------------------------------------------------------------------ leases
 
-    /// Claims one run — queued, or leased under an expired lease — in one atomic UPDATE.
-    pub async fn claim(&self, worker_id: i64, lease_ms: i64) -> Result<Option<Claim>> {
+    /// Ends every lease that expired before `now`: a lost worker is a failed attempt
+    /// (counted like `/fail`, so a run whose worker is killed every time ends `failed` after
+    /// `max_attempts`), and a run of a cancelled sweep is cancelled. Returns how many.
+    async fn reap_expired(
+        tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+        now: i64,
+        max_attempts: i64,
+    ) -> Result<u64> {
+        sqlx::query(
+            "UPDATE leases SET ended_at = ?1, outcome = 'expired' WHERE token IN \
+             (SELECT lease_token FROM runs WHERE state = 'leased' AND lease_expires < ?1)",
+        )
+        .bind(now)
+        .execute(&mut **tx)
+        .await?;
+        Ok(sqlx::query(
+            "UPDATE runs SET failures = failures + 1, \
+             last_error = 'lease expired: the worker stopped sending heartbeats', \
+             state = CASE WHEN (SELECT s.state FROM sweeps s WHERE s.id = runs.sweep_id) \
+                          = 'cancelled' THEN 'cancelled' \
+                     WHEN failures + 1 >= ?2 THEN 'failed' ELSE 'queued' END, \
+             lease_token = NULL, lease_expires = NULL, updated_at = ?1 \
+             WHERE state = 'leased' AND lease_expires < ?1",
+        )
+        .bind(now)
+        .bind(max_attempts)
+        .execute(&mut **tx)
+        .await?
+        .rows_affected())
+    }
+
+    /// Claims the next queued run (lowest id) in one atomic UPDATE, after ending the leases
+    /// that expired ([`Store::reap_expired`]). Both steps use partial indexes, so a claim
+    /// costs the same at 100 and at 50,000 queued runs. A queued run always belongs to an
+    /// active sweep: cancel, release, fail and expiry cancel the runs of a cancelled one.
+    pub async fn claim(
+        &self,
+        worker_id: i64,
+        lease_ms: i64,
+        max_attempts: i64,
+    ) -> Result<Option<Claim>> {
         let now = now_ms();
         let token = random_hex(16)?;
         let expires = now + lease_ms;
         let mut tx = self.pool.begin().await?;
+        Self::reap_expired(&mut tx, now, max_attempts).await?;
         let row = sqlx::query(
             "UPDATE runs SET state = 'leased', lease_token = ?1, lease_expires = ?2, \
              worker_id = ?3, attempts = attempts + 1, updated_at = ?4 \
-             WHERE id = (SELECT r.id FROM runs r JOIN sweeps s ON s.id = r.sweep_id \
-                         WHERE s.state = 'active' AND (r.state = 'queued' \
-                         OR (r.state = 'leased' AND r.lease_expires < ?4)) \
-                         ORDER BY r.id LIMIT 1) \
+             WHERE id = (SELECT id FROM runs INDEXED BY runs_queued WHERE state = 'queued' \
+                         ORDER BY id LIMIT 1) \
              RETURNING id, sweep_id, spec_json, attempts",
         )
         .bind(&token)
@@ -491,14 +596,6 @@ impl Store {
             return Ok(None);
         };
         let run_id: i64 = row.try_get(0)?;
-        sqlx::query(
-            "UPDATE leases SET ended_at = ?, outcome = 'expired' \
-             WHERE run_id = ? AND ended_at IS NULL",
-        )
-        .bind(now)
-        .bind(run_id)
-        .execute(&mut *tx)
-        .await?;
         sqlx::query(
             "INSERT INTO leases (token, run_id, worker_id, granted_at) VALUES (?, ?, ?, ?)",
         )
@@ -699,13 +796,16 @@ impl Store {
     }
 
     /// Records a failed attempt: the run is queued again, or failed with this error once it
-    /// has failed `max_attempts` times. Returns the run's new state.
+    /// has failed `max_attempts` times (expired leases count), or cancelled when its sweep
+    /// was. Returns the run's new state.
     pub async fn fail(&self, lease: &str, error: &str, max_attempts: i64) -> Result<String> {
         let now = now_ms();
         let mut tx = self.pool.begin().await?;
         let row = sqlx::query(
             "UPDATE runs SET failures = failures + 1, last_error = ?, \
-             state = CASE WHEN failures + 1 >= ? THEN 'failed' ELSE 'queued' END, \
+             state = CASE WHEN (SELECT s.state FROM sweeps s WHERE s.id = runs.sweep_id) \
+                          = 'cancelled' THEN 'cancelled' \
+                     WHEN failures + 1 >= ? THEN 'failed' ELSE 'queued' END, \
              lease_token = NULL, lease_expires = NULL, updated_at = ? \
              WHERE lease_token = ? AND state = 'leased' RETURNING state",
         )
@@ -722,13 +822,15 @@ impl Store {
     }
 
     /// Gives a lease back (a worker shutting down): the run is queued again, keeping its
-    /// checkpoint, without counting a failure.
-    pub async fn release(&self, lease: &str) -> Result<()> {
+    /// checkpoint, without counting a failure (cancelled instead when its sweep was).
+    pub async fn release(&self, lease: &str) -> Result<String> {
         let now = now_ms();
         let mut tx = self.pool.begin().await?;
-        sqlx::query(
-            "UPDATE runs SET state = 'queued', lease_token = NULL, lease_expires = NULL, \
-             updated_at = ? WHERE lease_token = ? AND state = 'leased' RETURNING id",
+        let row = sqlx::query(
+            "UPDATE runs SET state = CASE WHEN (SELECT s.state FROM sweeps s \
+             WHERE s.id = runs.sweep_id) = 'cancelled' THEN 'cancelled' ELSE 'queued' END, \
+             lease_token = NULL, lease_expires = NULL, \
+             updated_at = ? WHERE lease_token = ? AND state = 'leased' RETURNING state",
         )
         .bind(now)
         .bind(lease)
@@ -737,7 +839,7 @@ impl Store {
         .ok_or(StoreError::LeaseNotCurrent)?;
         end_lease(&mut tx, lease, "released", now).await?;
         tx.commit().await?;
-        Ok(())
+        Ok(row.try_get(0)?)
     }
 
     // ------------------------------------------------------------------ service numbers

@@ -385,6 +385,7 @@ fn solve(
                 checkpoint_every: None,
                 checkpoint_path: None,
                 resume: checkpoint.map(|b| (resume_path.as_path(), b)),
+                restart_on_bad_checkpoint: true,
                 chunk_steps: s.cfg.chunk_steps,
             },
             |p, pen| {
