@@ -28,7 +28,7 @@ pub enum RunError {
     Stopped,
     #[error("packing {path}: {message}")]
     Packing { path: PathBuf, message: String },
-    #[error("the bed is not at rest (E_kin/E_pot = {ke_over_pe:.2e}, largest grain displacement {displacement}): a bed must reach E_kin/E_pot < 1e-6{rule}, so nothing was penetrated")]
+    #[error("the bed is not at rest (E_kin/E_pot = {ke_over_pe:.2e}, largest grain displacement {displacement}): a bed must reach E_kin/E_pot < 1e-6{rule} (a poured bed within 4e-6 is penetrated and marked), so nothing was penetrated")]
     BedNotAtRest {
         ke_over_pe: f64,
         displacement: String,
@@ -182,11 +182,26 @@ impl BedCache {
     }
 }
 
+/// How far above the rest criterion E_kin/E_pot < [`crate::dem::bed::REST`] a poured bed
+/// stopped by the time cap may be and still be penetrated (marked `at_rest = false`).
+pub const NEAR_REST: f64 = 4.0;
+
 /// Refuses a bed that did not come to rest: its curve would measure the settling, not the
-/// bed's resistance.
+/// bed's resistance (see [`NEAR_REST`] for a poured bed near rest).
 pub fn require_rest(bed: &Bed) -> Result<(), RunError> {
     let r = &bed.report;
     if r.at_rest {
+        return Ok(());
+    }
+    // A poured bed that the time cap stopped within NEAR_REST of the criterion (grains
+    // creeping at ~1 mm/s rms in a low-friction bed) is penetrated, and marked: run.json
+    // keeps `bed.at_rest = false` with its E_kin/E_pot. A checked packing that moved too
+    // far, or a bed still clearly moving, is refused.
+    if r.max_displacement_m.is_none() && r.ke_over_pe < NEAR_REST * crate::dem::bed::REST {
+        tracing::warn!(
+            ke_over_pe = r.ke_over_pe,
+            "bed near rest at the preparation's time cap: penetrated, marked at_rest = false"
+        );
         return Ok(());
     }
     Err(RunError::BedNotAtRest {
@@ -437,6 +452,24 @@ mod tests {
         assert!(
             text.contains("not at rest") && text.contains("3.20e-4"),
             "{text}"
+        );
+    }
+
+    /// A poured bed stopped by the cap just above the criterion (a low-friction bed still
+    /// creeping) is penetrated and keeps `at_rest = false`; one a little further is refused.
+    #[test]
+    fn a_bed_near_rest_is_penetrated_and_marked() {
+        let mut bed = crate::dem::testbed::small_bed().clone();
+        bed.report.at_rest = false;
+        bed.report.ke_over_pe = 1.1e-6;
+        assert!(require_rest(&bed).is_ok());
+        bed.report.ke_over_pe = NEAR_REST * crate::dem::bed::REST * 1.01;
+        assert!(require_rest(&bed).is_err());
+        bed.report.ke_over_pe = 1.1e-6;
+        bed.report.max_displacement_m = Some(1e-3);
+        assert!(
+            require_rest(&bed).is_err(),
+            "a checked packing that moved is refused"
         );
     }
 }

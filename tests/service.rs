@@ -862,7 +862,7 @@ fn impossible_progress_and_names_are_refused_and_leases_stay_out_of_the_log() {
     for (body, field) in [
         (json!({ "steps_done": -1000 }), "steps_done"),
         (json!({ "steps_done": 10, "steps_total": 5 }), "steps_done"),
-        (json!({ "depth_m": -0.001 }), "depth_m"),
+        (json!({ "target_depth_m": -0.001 }), "target_depth_m"),
         (json!({ "eta_s": -1.0 }), "eta_s"),
     ] {
         let (code, v) = beat(body.clone());
@@ -872,7 +872,8 @@ fn impossible_progress_and_names_are_refused_and_leases_stay_out_of_the_log() {
             "{body}: {v}"
         );
     }
-    let (code, v) = beat(json!({ "steps_done": 5, "steps_total": 10, "depth_m": 0.001 }));
+    // still above the surface: a negative depth is a real one
+    let (code, v) = beat(json!({ "steps_done": 5, "steps_total": 10, "depth_m": -0.003 }));
     assert_eq!((code, v["action"].clone()), (200, json!("continue")), "{v}");
     let v = srv.get(&format!("/api/v1/sweeps/{id}"));
     let progress = v["progress"].as_f64().unwrap();

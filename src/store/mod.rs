@@ -172,11 +172,14 @@ pub struct HeartbeatProgress {
 }
 
 impl HeartbeatProgress {
-    /// The rules of a progress report: depths (m) and the ETA (s) finite and >= 0, step
-    /// counts >= 0 and done <= total. Err is (field, rule).
+    /// The rules of a progress report: the depth (m) finite, the target depth (m) and the
+    /// ETA (s) finite and >= 0, step counts >= 0 and done <= total. Err is (field, rule).
     pub fn check(&self) -> std::result::Result<(), (&'static str, &'static str)> {
+        // the depth is negative while the intruder is still above the surface
+        if self.depth_m.is_some_and(|v| !v.is_finite()) {
+            return Err(("depth_m", "must be a finite number"));
+        }
         for (field, v) in [
-            ("depth_m", self.depth_m),
             ("target_depth_m", self.target_depth_m),
             ("eta_s", self.eta_s),
         ] {
@@ -564,7 +567,7 @@ impl Store {
     }
 
     /// Claims the next queued run (lowest id) in one atomic UPDATE, after ending the leases
-    /// that expired ([`Store::reap_expired`]). Both steps use partial indexes, so a claim
+    /// that expired (`reap_expired`). Both steps use partial indexes, so a claim
     /// costs the same at 100 and at 50,000 queued runs. A queued run always belongs to an
     /// active sweep: cancel, release, fail and expiry cancel the runs of a cancelled one.
     pub async fn claim(
