@@ -1,0 +1,99 @@
+#!/usr/bin/env bash
+# The confinement study (docs/confinement.md) through the service: a server on an SQLite file
+# in studies/confinement/, two one-thread workers, jobs/confinement.toml submitted seed by
+# seed (both laterals of a seed first, the W = 240 mm runs of that seed last), then the field
+# tables and the figure of k against W/R~ written into docs/confinement/.
+#
+#   studies/confinement.sh run      start (or resume) the study; stops with Ctrl-C or kill,
+#                                   and a later `run` goes on where it stopped
+#   studies/confinement.sh report   tables and figure from what has finished
+#   studies/confinement.sh floor    the floor-distance job (jobs/confinement-floor.toml)
+#
+# DS=/path/to/demsweep uses another binary (default target/release/demsweep, built if
+# NO_BUILD is unset). Each run's bed is cached in $DEMSWEEP_BED_CACHE (default
+# studies/confinement/beds).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DS=${DS:-target/release/demsweep}
+[ -n "${NO_BUILD:-}" ] || cargo build --release -q
+DIR=studies/confinement
+mkdir -p "$DIR" docs/confinement
+export DEMSWEEP_BED_CACHE=${DEMSWEEP_BED_CACHE:-$PWD/$DIR/beds}
+DB=$DIR/study.db
+PORT=${PORT:-18431}
+export DEMSWEEP_SERVER=http://127.0.0.1:$PORT
+
+start_server() {
+  [ -f "$DIR/submit.token" ] || "$DS" token create --db "$DB" --role submit > "$DIR/submit.token"
+  [ -f "$DIR/work.token" ] || "$DS" token create --db "$DB" --role work > "$DIR/work.token"
+  "$DS" serve --db "$DB" --listen 127.0.0.1:$PORT >> "$DIR/server.log" 2>&1 &
+  SERVER=$!
+  trap 'kill $(jobs -p) 2>/dev/null; wait' EXIT
+  for _ in $(seq 100); do curl -sf "$DEMSWEEP_SERVER/healthz" > /dev/null && return; sleep 0.1; done
+  echo "server did not start (see $DIR/server.log)" >&2; exit 1
+}
+
+# submit JOB NAME GRID-EDIT: the job file with its grid narrowed (python edit of the TOML
+# text), once; the sweep id is kept in $DIR/NAME.id
+submit() {
+  local job=$1 name=$2 seeds=$3 widths=$4
+  [ -f "$DIR/$name.id" ] && return
+  python3 - "$job" "$name" "$seeds" "$widths" > "$DIR/$name.toml" <<'PY'
+import re, sys
+job, name, seeds, widths = sys.argv[1:]
+s = open(job).read()
+s = re.sub(r'^name = ".*"', f'name = "{name}"', s, flags=re.M)
+s = re.sub(r'^"bed.seed" = \[.*\]', f'"bed.seed" = [{seeds}]', s, flags=re.M)
+if widths:
+    s = re.sub(r'^"bed.width\+bed.length" = \[.*\]', f'"bed.width+bed.length" = [{widths}]', s, flags=re.M)
+print(s)
+PY
+  DEMSWEEP_TOKEN=$(cat "$DIR/submit.token") "$DS" submit "$DIR/$name.toml" | tail -1 > "$DIR/$name.id"
+  echo "submitted $name as sweep $(cat "$DIR/$name.id")"
+}
+
+case "${1:-run}" in
+  run)
+    start_server
+    for seed in 1 2 3; do
+      submit jobs/confinement.toml "confinement-seed$seed" "$seed" "0.06, 0.08, 0.10, 0.12, 0.16"
+      submit jobs/confinement.toml "confinement-seed$seed-w240" "$seed" "0.24"
+    done
+    for w in 1 2; do
+      "$DS" worker --token "$(cat "$DIR/work.token")" --threads 1 --name "study-$w" >> "$DIR/worker-$w.log" 2>&1 &
+    done
+    wait $SERVER
+    ;;
+  floor)
+    start_server
+    submit jobs/confinement-floor.toml confinement-floor "1, 2, 3" ""
+    for w in 1 2; do
+      "$DS" worker --token "$(cat "$DIR/work.token")" --threads 1 --name "floor-$w" >> "$DIR/worker-$w.log" 2>&1 &
+    done
+    wait $SERVER
+    ;;
+  report)
+    start_server
+    export DEMSWEEP_TOKEN=$(cat "$DIR/submit.token")
+    # every finished run of the whole job, whichever sweep ran it: the job submitted whole is
+    # answered from the result cache; it is cancelled afterwards, so that no worker runs its
+    # open points twice beside the seed sweeps
+    id=$("$DS" submit jobs/confinement.toml | tail -1)
+    "$DS" status "$id" || true
+    for f in md csv; do
+      "$DS" table field bed.width+bed.length --sweep "$id" --format $f > docs/confinement/k_width.$f
+    done
+    "$DS" table field bed.width+bed.length --sweep "$id" --format json > docs/confinement/k_width.json
+    "$DS" table field bed.width+bed.length --sweep "$id" --format md \
+      --plot docs/confinement/k_width.svg --x-scale 100 --x-label "box side W/R̃ (R̃ = 10 mm)" > /dev/null
+    curl -sf -X POST -H "Authorization: Bearer $DEMSWEEP_TOKEN" "$DEMSWEEP_SERVER/api/v1/sweeps/$id/cancel" > /dev/null
+    if [ -f "$DIR/confinement-floor.id" ]; then
+      fid=$(cat "$DIR/confinement-floor.id")
+      "$DS" table field bed.height --sweep "$fid" --format md > docs/confinement/k_height.md
+      "$DS" table field bed.height --sweep "$fid" --format md \
+        --plot docs/confinement/k_height.svg --x-scale 1000 --x-label "fill height H, mm" > /dev/null
+    fi
+    echo "docs/confinement/: $(ls docs/confinement | tr '\n' ' ')"
+    ;;
+  *) echo "usage: $0 run|floor|report" >&2; exit 2;;
+esac
