@@ -32,7 +32,7 @@ async fn claims_at(queued: usize) -> (f64, f64) {
     store.create_sweep(&spec, &runs).await.expect("create");
     let worker = store.touch_worker("bench", 1, 1).await.expect("worker");
     let mut ms = Vec::new();
-    for _ in 0..200 {
+    for _ in 0..(queued / 2).min(200) {
         let t0 = Instant::now();
         let claim = store.claim(worker, 60_000, 3).await.expect("claim");
         ms.push(t0.elapsed().as_secs_f64() * 1e3);
