@@ -52,6 +52,14 @@ PY
   echo "submitted $name as sweep $(cat "$DIR/$name.id")"
 }
 
+# work NAME: two one-thread workers until the server stops
+work() {
+  for w in 1 2; do
+    "$DS" worker --token "$(cat "$DIR/work.token")" --threads 1 --name "$1-$w" >> "$DIR/worker-$w.log" 2>&1 &
+  done
+  wait $SERVER
+}
+
 case "${1:-run}" in
   run)
     start_server
@@ -59,18 +67,12 @@ case "${1:-run}" in
       submit jobs/confinement.toml "confinement-seed$seed" "$seed" "0.06, 0.08, 0.10, 0.12, 0.16"
       submit jobs/confinement.toml "confinement-seed$seed-w240" "$seed" "0.24"
     done
-    for w in 1 2; do
-      "$DS" worker --token "$(cat "$DIR/work.token")" --threads 1 --name "study-$w" >> "$DIR/worker-$w.log" 2>&1 &
-    done
-    wait $SERVER
+    work study
     ;;
   floor)
     start_server
     submit jobs/confinement-floor.toml confinement-floor "1, 2, 3" ""
-    for w in 1 2; do
-      "$DS" worker --token "$(cat "$DIR/work.token")" --threads 1 --name "floor-$w" >> "$DIR/worker-$w.log" 2>&1 &
-    done
-    wait $SERVER
+    work floor
     ;;
   report)
     start_server

@@ -419,6 +419,22 @@ const SERIES_COLORS: [RGBColor; 6] = [
     RGBColor(140, 86, 75),
 ];
 
+/// ±1 sd bars with caps `cap` wide (x units) at each (x, mean, sd) point.
+fn error_bars(
+    points: &[(f64, f64, f64)],
+    cap: f64,
+    style: ShapeStyle,
+) -> impl Iterator<Item = PathElement<(f64, f64)>> + '_ {
+    points.iter().flat_map(move |&(x, y, sd)| {
+        [
+            vec![(x, y - sd), (x, y + sd)],
+            vec![(x - cap, y - sd), (x + cap, y - sd)],
+            vec![(x - cap, y + sd), (x + cap, y + sd)],
+        ]
+        .map(|s| PathElement::new(s, style))
+    })
+}
+
 /// (μ, mean K, std K) of each row of each series on `basis`.
 fn k_mu_points(table: &KMuTable, basis: Basis) -> Vec<Vec<(f64, f64, f64)>> {
     table
@@ -534,17 +550,9 @@ where
     for (si, (series, pts)) in table.series.iter().zip(&points).enumerate() {
         let color = SERIES_COLORS[si % SERIES_COLORS.len()];
         let bar = color.stroke_width(1);
-        for &(mu, k, sd) in pts {
-            let cap = 0.008 * (mu_hi - mu_lo);
-            let segments = [
-                vec![(mu, k - sd), (mu, k + sd)],
-                vec![(mu - cap, k - sd), (mu + cap, k - sd)],
-                vec![(mu - cap, k + sd), (mu + cap, k + sd)],
-            ];
-            chart
-                .draw_series(segments.into_iter().map(|s| PathElement::new(s, bar)))
-                .map_err(draw_err)?;
-        }
+        chart
+            .draw_series(error_bars(pts, 0.008 * (mu_hi - mu_lo), bar))
+            .map_err(draw_err)?;
         chart
             .draw_series(
                 pts.iter()
@@ -654,17 +662,9 @@ where
     for (si, (series, pts)) in table.series.iter().zip(&points).enumerate() {
         let color = SERIES_COLORS[si % SERIES_COLORS.len()];
         let bar = color.stroke_width(1);
-        let cap = 0.008 * (x_hi - x_lo);
-        for &(x, k, sd) in pts {
-            let segments = [
-                vec![(x, k - sd), (x, k + sd)],
-                vec![(x - cap, k - sd), (x + cap, k - sd)],
-                vec![(x - cap, k + sd), (x + cap, k + sd)],
-            ];
-            chart
-                .draw_series(segments.into_iter().map(|s| PathElement::new(s, bar)))
-                .map_err(draw_err)?;
-        }
+        chart
+            .draw_series(error_bars(pts, 0.008 * (x_hi - x_lo), bar))
+            .map_err(draw_err)?;
         chart
             .draw_series(LineSeries::new(
                 pts.iter().map(|&(x, k, _)| (x, k)),

@@ -224,6 +224,15 @@ pub struct ServiceNumbers {
     pub sweeps: i64,
 }
 
+/// SQL, in an `UPDATE runs`: whether the run's sweep was cancelled. A lease that ends
+/// (expired, failed, released) on a cancelled sweep cancels its run, so that no queued run
+/// ever belongs to a cancelled sweep and the claim can look at queued runs alone.
+macro_rules! sweep_cancelled {
+    () => {
+        "(SELECT s.state FROM sweeps s WHERE s.id = runs.sweep_id) = 'cancelled'"
+    };
+}
+
 /// The database.
 #[derive(Clone, Debug)]
 pub struct Store {
@@ -550,15 +559,15 @@ impl Store {
         .bind(now)
         .execute(&mut **tx)
         .await?;
-        Ok(sqlx::query(
+        Ok(sqlx::query(concat!(
             "UPDATE runs SET failures = failures + 1, \
-             last_error = 'lease expired: the worker stopped sending heartbeats', \
-             state = CASE WHEN (SELECT s.state FROM sweeps s WHERE s.id = runs.sweep_id) \
-                          = 'cancelled' THEN 'cancelled' \
-                     WHEN failures + 1 >= ?2 THEN 'failed' ELSE 'queued' END, \
-             lease_token = NULL, lease_expires = NULL, updated_at = ?1 \
-             WHERE state = 'leased' AND lease_expires < ?1",
-        )
+                 last_error = 'lease expired: the worker stopped sending heartbeats', \
+                 state = CASE WHEN ",
+            sweep_cancelled!(),
+            " THEN 'cancelled' WHEN failures + 1 >= ?2 THEN 'failed' ELSE 'queued' END, \
+                 lease_token = NULL, lease_expires = NULL, updated_at = ?1 \
+                 WHERE state = 'leased' AND lease_expires < ?1"
+        ))
         .bind(now)
         .bind(max_attempts)
         .execute(&mut **tx)
@@ -804,14 +813,13 @@ impl Store {
     pub async fn fail(&self, lease: &str, error: &str, max_attempts: i64) -> Result<String> {
         let now = now_ms();
         let mut tx = self.pool.begin().await?;
-        let row = sqlx::query(
-            "UPDATE runs SET failures = failures + 1, last_error = ?, \
-             state = CASE WHEN (SELECT s.state FROM sweeps s WHERE s.id = runs.sweep_id) \
-                          = 'cancelled' THEN 'cancelled' \
-                     WHEN failures + 1 >= ? THEN 'failed' ELSE 'queued' END, \
-             lease_token = NULL, lease_expires = NULL, updated_at = ? \
-             WHERE lease_token = ? AND state = 'leased' RETURNING state",
-        )
+        let row = sqlx::query(concat!(
+            "UPDATE runs SET failures = failures + 1, last_error = ?, state = CASE WHEN ",
+            sweep_cancelled!(),
+            " THEN 'cancelled' WHEN failures + 1 >= ? THEN 'failed' ELSE 'queued' END, \
+                 lease_token = NULL, lease_expires = NULL, updated_at = ? \
+                 WHERE lease_token = ? AND state = 'leased' RETURNING state"
+        ))
         .bind(error)
         .bind(max_attempts)
         .bind(now)
@@ -829,12 +837,13 @@ impl Store {
     pub async fn release(&self, lease: &str) -> Result<String> {
         let now = now_ms();
         let mut tx = self.pool.begin().await?;
-        let row = sqlx::query(
-            "UPDATE runs SET state = CASE WHEN (SELECT s.state FROM sweeps s \
-             WHERE s.id = runs.sweep_id) = 'cancelled' THEN 'cancelled' ELSE 'queued' END, \
-             lease_token = NULL, lease_expires = NULL, \
-             updated_at = ? WHERE lease_token = ? AND state = 'leased' RETURNING state",
-        )
+        let row = sqlx::query(concat!(
+            "UPDATE runs SET state = CASE WHEN ",
+            sweep_cancelled!(),
+            " THEN 'cancelled' ELSE 'queued' END, lease_token = NULL, \
+                 lease_expires = NULL, updated_at = ? \
+                 WHERE lease_token = ? AND state = 'leased' RETURNING state"
+        ))
         .bind(now)
         .bind(lease)
         .fetch_optional(&mut *tx)
