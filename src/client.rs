@@ -1,7 +1,13 @@
 //! A small HTTP client of the API (plain HTTP, bearer token), shared by the worker daemon
 //! and the `submit`, `status` and `table` commands.
 
+use crate::protocol::{
+    ClaimRequest, CompleteReply, CompleteRequest, ErrorBody, FailRequest, Health, HeartbeatReply,
+    Lease, Progress, RunPage, RunState, RunStateReply, RunView, SweepCreated, SweepView,
+};
 use crate::sweep::SweepSpec;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
 use serde_json::Value;
 use std::time::Duration;
 
@@ -16,7 +22,7 @@ pub enum ClientError {
     Status {
         status: u16,
         message: String,
-        body: Value,
+        body: ErrorBody,
     },
     #[error("bad answer from the server: {0}")]
     Decode(String),
@@ -86,30 +92,131 @@ impl ApiClient {
             return Ok(resp);
         }
         let text = resp.text().await.unwrap_or_default();
-        let body: Value = serde_json::from_str(&text).unwrap_or(Value::String(text.clone()));
-        let message = body
-            .get("error")
-            .and_then(Value::as_str)
-            .map_or(text, str::to_string);
+        // every error of the API is an ErrorBody; anything else (a proxy's page) is kept whole
+        let body = serde_json::from_str::<ErrorBody>(&text).unwrap_or(ErrorBody {
+            error: text,
+            field: None,
+            rule: None,
+        });
         Err(ClientError::Status {
             status: status.as_u16(),
-            message,
+            message: body.error.clone(),
             body,
         })
     }
 
-    async fn json_of(resp: reqwest::Response) -> Result<Value> {
-        if resp.status() == reqwest::StatusCode::NO_CONTENT {
-            return Ok(Value::Null);
-        }
-        resp.json()
+    async fn decode<T: DeserializeOwned>(resp: reqwest::Response) -> Result<T> {
+        let bytes = resp
+            .bytes()
             .await
-            .map_err(|e| ClientError::Decode(e.to_string()))
+            .map_err(|e| ClientError::Decode(e.to_string()))?;
+        serde_json::from_slice(&bytes).map_err(|e| ClientError::Decode(e.to_string()))
     }
 
-    pub async fn get_json(&self, path: &str) -> Result<Value> {
+    /// GETs a typed JSON answer.
+    pub async fn get<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
         let resp = self.send(self.req(reqwest::Method::GET, path)).await?;
-        Self::json_of(resp).await
+        Self::decode(resp).await
+    }
+
+    /// POSTs a typed body; `None` for a 204 (no content).
+    pub async fn post<B: Serialize, T: DeserializeOwned>(
+        &self,
+        path: &str,
+        body: &B,
+    ) -> Result<Option<T>> {
+        let resp = self
+            .send(self.req(reqwest::Method::POST, path).json(body))
+            .await?;
+        if resp.status() == reqwest::StatusCode::NO_CONTENT {
+            return Ok(None);
+        }
+        Self::decode(resp).await.map(Some)
+    }
+
+    /// POSTs a typed body whose answer always has content.
+    async fn post_some<B: Serialize, T: DeserializeOwned>(
+        &self,
+        path: &str,
+        body: &B,
+    ) -> Result<T> {
+        self.post(path, body)
+            .await?
+            .ok_or_else(|| ClientError::Decode(format!("{path}: no content")))
+    }
+
+    // -------------------------------------------------------------- the protocol
+
+    pub async fn health(&self) -> Result<Health> {
+        self.get("/healthz").await
+    }
+
+    pub async fn create_sweep(&self, spec: &SweepSpec) -> Result<SweepCreated> {
+        self.post_some("/api/v1/sweeps", spec).await
+    }
+
+    pub async fn sweep(&self, id: i64) -> Result<SweepView> {
+        self.get(&format!("/api/v1/sweeps/{id}")).await
+    }
+
+    /// One page of a sweep's runs, optionally of one state.
+    pub async fn runs(
+        &self,
+        sweep: i64,
+        state: Option<RunState>,
+        limit: i64,
+        offset: i64,
+    ) -> Result<RunPage> {
+        let state = state.map_or(String::new(), |s| format!("&state={s}"));
+        self.get(&format!(
+            "/api/v1/runs?sweep={sweep}{state}&limit={limit}&offset={offset}"
+        ))
+        .await
+    }
+
+    pub async fn run(&self, id: i64) -> Result<RunView> {
+        self.get(&format!("/api/v1/runs/{id}")).await
+    }
+
+    /// Asks for a run; `None` when nothing is queued.
+    pub async fn claim(&self, body: &ClaimRequest) -> Result<Option<Lease>> {
+        self.post("/api/v1/leases", body).await
+    }
+
+    pub async fn heartbeat(&self, lease: &str, progress: &Progress) -> Result<HeartbeatReply> {
+        self.post_some(&format!("/api/v1/leases/{lease}/heartbeat"), progress)
+            .await
+    }
+
+    pub async fn complete(&self, lease: &str, body: &CompleteRequest) -> Result<CompleteReply> {
+        self.post_some(&format!("/api/v1/leases/{lease}/complete"), body)
+            .await
+    }
+
+    pub async fn fail(&self, lease: &str, error: &str) -> Result<RunStateReply> {
+        let body = FailRequest {
+            error: error.to_string(),
+        };
+        self.post_some(&format!("/api/v1/leases/{lease}/fail"), &body)
+            .await
+    }
+
+    pub async fn release(&self, lease: &str) -> Result<RunStateReply> {
+        self.post_some(&format!("/api/v1/leases/{lease}/release"), &Value::Null)
+            .await
+    }
+
+    pub async fn put_checkpoint(&self, lease: &str, bytes: Vec<u8>, steps_done: u64) -> Result<()> {
+        self.put_bytes(
+            &format!("/api/v1/leases/{lease}/checkpoint?steps_done={steps_done}"),
+            bytes,
+        )
+        .await
+    }
+
+    pub async fn checkpoint(&self, lease: &str) -> Result<Vec<u8>> {
+        self.get_bytes(&format!("/api/v1/leases/{lease}/checkpoint"))
+            .await
     }
 
     pub async fn get_text(&self, path: &str, accept: &str) -> Result<String> {
@@ -122,14 +229,6 @@ impl ApiClient {
         resp.text()
             .await
             .map_err(|e| ClientError::Decode(e.to_string()))
-    }
-
-    /// POSTs JSON; `Value::Null` for a 204.
-    pub async fn post_json(&self, path: &str, body: &Value) -> Result<Value> {
-        let resp = self
-            .send(self.req(reqwest::Method::POST, path).json(body))
-            .await?;
-        Self::json_of(resp).await
     }
 
     pub async fn put_bytes(&self, path: &str, bytes: Vec<u8>) -> Result<()> {
@@ -157,34 +256,29 @@ pub async fn submit(client: &ApiClient, toml_text: &str, recompute: bool) -> Res
     let mut spec =
         SweepSpec::from_toml(toml_text).map_err(|e| ClientError::Input(e.to_string()))?;
     spec.recompute |= recompute;
-    let body = serde_json::to_value(&spec).map_err(|e| ClientError::Input(e.to_string()))?;
-    let v = client.post_json("/api/v1/sweeps", &body).await?;
-    v.get("id")
-        .and_then(Value::as_i64)
-        .ok_or_else(|| ClientError::Decode(format!("no id in {v}")))
+    Ok(client.create_sweep(&spec).await?.id)
 }
 
 /// `demsweep status ID`: one human-readable line per fact.
 pub async fn status(client: &ApiClient, sweep: i64) -> Result<String> {
-    let v = client.get_json(&format!("/api/v1/sweeps/{sweep}")).await?;
-    let c = &v["counts"];
-    let n = |k: &str| c[k].as_i64().unwrap_or(0);
-    let eta = match v["eta_s"].as_f64() {
+    let v = client.sweep(sweep).await?;
+    let c = v.counts;
+    let eta = match v.eta_s {
         Some(s) => format!("{s:.0} s"),
         None => "unknown".into(),
     };
     Ok(format!(
         "sweep {} \"{}\" ({}): {} runs\nqueued {}  leased {}  done {}  failed {}  cancelled {}\nprogress {:.1}%  ETA {}",
-        v["id"],
-        v["name"].as_str().unwrap_or(""),
-        v["state"].as_str().unwrap_or(""),
-        v["runs"],
-        n("queued"),
-        n("leased"),
-        n("done"),
-        n("failed"),
-        n("cancelled"),
-        100.0 * v["progress"].as_f64().unwrap_or(0.0),
+        v.id,
+        v.name,
+        v.state,
+        v.runs,
+        c.queued,
+        c.leased,
+        c.done,
+        c.failed,
+        c.cancelled,
+        100.0 * v.progress,
         eta
     ))
 }
@@ -206,31 +300,25 @@ pub async fn sweep_report_data(
     sweep: i64,
 ) -> Result<crate::report::sweep::SweepData> {
     use crate::report::sweep::{ReportRun, SweepData};
-    let s = client.get_json(&format!("/api/v1/sweeps/{sweep}")).await?;
+    let s = client.sweep(sweep).await?;
     let mut items = Vec::new();
     loop {
         let page = client
-            .get_json(&format!(
-                "/api/v1/runs?sweep={sweep}&state=done&limit=1000&offset={}",
-                items.len()
-            ))
+            .runs(sweep, Some(RunState::Done), 1000, items.len() as i64)
             .await?;
-        let got = page["items"].as_array().cloned().unwrap_or_default();
-        let total = page["total"].as_u64().unwrap_or(0) as usize;
-        let empty = got.is_empty();
-        items.extend(got);
-        if empty || items.len() >= total {
+        let empty = page.items.is_empty();
+        items.extend(page.items);
+        if empty || items.len() as i64 >= page.total {
             break;
         }
     }
     let mut runs = Vec::new();
     for item in items {
-        let id = item["id"]
-            .as_i64()
-            .ok_or_else(|| ClientError::Decode(format!("run without id: {item}")))?;
-        let run = client.get_json(&format!("/api/v1/runs/{id}")).await?;
-        let raw = serde_json::from_value(run["spec"].clone())
-            .map_err(|e| ClientError::Decode(format!("run {id} spec: {e}")))?;
+        let id = item.id;
+        let run = client.run(id).await?;
+        let raw = run
+            .spec
+            .ok_or_else(|| ClientError::Decode(format!("run {id} came without its spec")))?;
         let spec = crate::spec::RunSpec::from_raw(raw)
             .map_err(|e| ClientError::Decode(format!("run {id} spec: {e}")))?;
         let csv = client
@@ -238,14 +326,15 @@ pub async fn sweep_report_data(
             .await?;
         let curve = crate::curve::Curve::from_csv(&csv)
             .map_err(|e| ClientError::Decode(format!("run {id} curve: {e}")))?;
-        let fit = serde_json::from_value(run["fit"].clone()).ok();
-        let label = match run["params"].as_object() {
-            Some(p) if !p.is_empty() => p
+        let fit = run.fit.as_ref().and_then(|f| f.fit()).cloned();
+        let label = if run.params.is_empty() {
+            format!("run {id}")
+        } else {
+            run.params
                 .iter()
                 .map(|(k, v)| format!("{}={}", k.rsplit('.').next().unwrap_or(k), v))
                 .collect::<Vec<_>>()
-                .join(" "),
-            _ => format!("run {id}"),
+                .join(" ")
         };
         runs.push(ReportRun {
             id,
@@ -253,12 +342,12 @@ pub async fn sweep_report_data(
             spec,
             curve,
             fit,
-            solid_fraction: run["metrics"]["solid_fraction"].as_f64(),
+            solid_fraction: run.metrics.map(|m| m.metrics.solid_fraction),
         });
     }
     Ok(SweepData {
         id: sweep,
-        name: s["name"].as_str().unwrap_or("").to_string(),
+        name: s.name,
         runs,
     })
 }

@@ -9,6 +9,7 @@
 //! result cache, settled beds from the folder's bed cache.
 
 use crate::client::{self, ApiClient, ClientError};
+use crate::protocol::RunState;
 use crate::report::sweep::write_sweep_report;
 use crate::report::ReportError;
 use crate::store::{Role, Store, StoreError};
@@ -130,8 +131,11 @@ pub async fn run_demo(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
     let (submit_token, work_token) = {
         let store = Store::open(&db).await?;
         let t = (
-            store.create_token(Role::Submit).await?,
-            store.create_token(Role::Work).await?,
+            store
+                .create_token(Role::Submit, Some("demo"), None)
+                .await?
+                .1,
+            store.create_token(Role::Work, Some("demo"), None).await?.1,
         );
         store.close().await;
         t
@@ -185,7 +189,7 @@ async fn drive(
     let api = ApiClient::new(url, Some(submit_token.to_string()))?;
     let up = Instant::now();
     loop {
-        if api.get_json("/healthz").await.is_ok() {
+        if api.health().await.is_ok() {
             break;
         }
         if up.elapsed() > Duration::from_secs(30) {
@@ -244,48 +248,39 @@ async fn drive(
             }
             _ = tokio::time::sleep(Duration::from_millis(1000)) => {}
         }
-        let s = api.get_json(&format!("/api/v1/sweeps/{sweep}")).await?;
-        let n = |k: &str| s["counts"][k].as_u64().unwrap_or(0);
-        bar.set_length(s["runs"].as_u64().unwrap_or(0));
-        bar.set_position(n("done"));
-        let runs = api
-            .get_json(&format!(
-                "/api/v1/runs?sweep={sweep}&state=leased&limit=100"
-            ))
-            .await?;
-        let active: Vec<String> = runs["items"]
-            .as_array()
-            .map(|items| {
-                items
-                    .iter()
-                    .map(|r| {
-                        let p = &r["progress"];
-                        match (p["depth_m"].as_f64(), p["target_depth_m"].as_f64()) {
-                            (Some(d), Some(t)) => format!(
-                                "run {}: {:.1}/{:.1} mm, ETA {:.0} s",
-                                r["id"],
-                                d * 1e3,
-                                t * 1e3,
-                                p["eta_s"].as_f64().unwrap_or(f64::NAN)
-                            ),
-                            _ => format!("run {}: settling its bed", r["id"]),
-                        }
-                    })
-                    .collect()
+        let s = api.sweep(sweep).await?;
+        let c = s.counts;
+        bar.set_length(s.runs.max(0) as u64);
+        bar.set_position(c.done.max(0) as u64);
+        let leased = api.runs(sweep, Some(RunState::Leased), 100, 0).await?;
+        let active: Vec<String> = leased
+            .items
+            .iter()
+            .map(|r| {
+                let p = &r.progress;
+                match (p.depth_m, p.target_depth_m) {
+                    (Some(d), Some(t)) => format!(
+                        "run {}: {:.1}/{:.1} mm, ETA {:.0} s",
+                        r.id,
+                        d * 1e3,
+                        t * 1e3,
+                        p.eta_s.unwrap_or(f64::NAN)
+                    ),
+                    _ => format!("run {}: settling its bed", r.id),
+                }
             })
-            .unwrap_or_default();
-        let eta = s["eta_s"]
-            .as_f64()
+            .collect();
+        let eta = s
+            .eta_s
             .map_or(String::new(), |e| format!("sweep ETA {e:.0} s; "));
         bar.set_message(format!("{eta}{}", active.join("; ")));
-        let open = n("queued") + n("leased");
-        if open == 0 && s["runs"].as_u64().unwrap_or(0) > 0 {
+        if s.finished && s.runs > 0 {
             bar.finish_with_message("all runs finished");
-            if n("failed") + n("cancelled") > 0 {
+            if c.failed + c.cancelled > 0 {
                 return Err(DemoError::Failed(format!(
                     "{} runs failed and {} were cancelled: see the worker logs in {}",
-                    n("failed"),
-                    n("cancelled"),
+                    c.failed,
+                    c.cancelled,
                     opts.dir.join("logs").display()
                 )));
             }

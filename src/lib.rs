@@ -16,6 +16,7 @@ pub mod curve;
 pub mod dem;
 pub mod demo;
 pub mod export;
+pub mod protocol;
 pub mod report;
 pub mod runner;
 pub mod spec;

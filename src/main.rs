@@ -215,10 +215,80 @@ enum TokenCommand {
         /// The server's database file.
         #[arg(long)]
         db: PathBuf,
-        /// submit (create and read sweeps), work (lease runs) or admin (both).
+        /// What the token may do.
+        #[arg(long, value_enum)]
+        role: RoleArg,
+        /// A name to tell it apart in `token list` (who or what holds it).
         #[arg(long)]
-        role: String,
+        label: Option<String>,
+        /// Valid for this long: a number and a unit, s, min, h or d (e.g. 90d, 12h). Default:
+        /// until revoked.
+        #[arg(long, value_parser = parse_duration)]
+        expires_in: Option<std::time::Duration>,
     },
+    /// Every token: id, role, label, the token's first characters, created, expires, state.
+    List {
+        /// The server's database file.
+        #[arg(long)]
+        db: PathBuf,
+    },
+    /// Revoke a token (by its id in `token list`): refused from its next request on.
+    Revoke {
+        /// The server's database file.
+        #[arg(long)]
+        db: PathBuf,
+        /// The token's id.
+        id: i64,
+    },
+}
+
+/// A token's role.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum RoleArg {
+    /// Create and read sweeps.
+    Submit,
+    /// Lease and run.
+    Work,
+    /// Both.
+    Admin,
+}
+
+impl From<RoleArg> for demsweep::store::Role {
+    fn from(r: RoleArg) -> Self {
+        match r {
+            RoleArg::Submit => demsweep::store::Role::Submit,
+            RoleArg::Work => demsweep::store::Role::Work,
+            RoleArg::Admin => demsweep::store::Role::Admin,
+        }
+    }
+}
+
+/// `90d`, `12h`, `30min`, `45s`: a positive number and a unit.
+fn parse_duration(s: &str) -> std::result::Result<std::time::Duration, String> {
+    let s = s.trim();
+    let split = s
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .ok_or_else(|| format!("`{s}` has no unit: write e.g. 90d, 12h, 30min or 45s"))?;
+    let (n, unit) = s.split_at(split);
+    let n: f64 = n
+        .parse()
+        .map_err(|_| format!("`{s}`: `{n}` is not a number"))?;
+    let unit_s = match unit {
+        "s" => 1.0,
+        "min" => 60.0,
+        "h" => 3600.0,
+        "d" => 86400.0,
+        _ => {
+            return Err(format!(
+                "`{s}`: the unit must be s, min, h or d, not `{unit}`"
+            ))
+        }
+    };
+    let secs = n * unit_s;
+    if !(secs > 0.0 && secs < 1e11) {
+        return Err(format!("`{s}` must be positive and below 3,000 years"));
+    }
+    Ok(std::time::Duration::from_secs_f64(secs))
 }
 
 #[derive(Subcommand)]
@@ -442,9 +512,7 @@ fn main() -> Result<()> {
             remote,
         } => cmd_submit(&file, recompute, &remote),
         Command::Status { sweep, remote } => cmd_status(sweep, &remote),
-        Command::Token {
-            command: TokenCommand::Create { db, role },
-        } => cmd_token_create(&db, &role),
+        Command::Token { command } => cmd_token(command),
         Command::Table { command } => cmd_table(command),
         Command::Export { command } => cmd_export(command),
     }
@@ -635,16 +703,72 @@ fn cmd_status(sweep: i64, remote: &RemoteArgs) -> Result<()> {
     Ok(())
 }
 
-fn cmd_token_create(db: &Path, role: &str) -> Result<()> {
-    let role = demsweep::store::Role::parse(role)
-        .with_context(|| format!("--role must be submit, work or admin, not `{role}`"))?;
-    let token = runtime()?.block_on(async {
-        let store = demsweep::store::Store::open(db).await?;
-        let t = store.create_token(role).await;
-        store.close().await;
-        t
-    })?;
-    println!("{token}");
+fn cmd_token(command: TokenCommand) -> Result<()> {
+    use demsweep::store::{now_ms, Store};
+    let rt = runtime()?;
+    match command {
+        TokenCommand::Create {
+            db,
+            role,
+            label,
+            expires_in,
+        } => {
+            let expires_at = expires_in.map(|d| now_ms() + d.as_millis() as i64);
+            let (_, token) = rt.block_on(async {
+                let store = Store::open(&db).await?;
+                let t = store
+                    .create_token(role.into(), label.as_deref(), expires_at)
+                    .await;
+                store.close().await;
+                t
+            })?;
+            println!("{token}");
+        }
+        TokenCommand::List { db } => {
+            let rows = rt.block_on(async {
+                let store = Store::open(&db).await?;
+                let t = store.list_tokens().await;
+                store.close().await;
+                t
+            })?;
+            let now = now_ms();
+            let when = |ms: i64| {
+                let d = (ms - now) as f64 / 86_400_000.0;
+                if d >= 0.0 {
+                    format!("in {d:.1} d")
+                } else {
+                    format!("{:.1} d ago", -d)
+                }
+            };
+            println!("id\trole\tlabel\ttoken\tcreated\texpires\tstate");
+            for t in rows {
+                let state = match (t.revoked_at, t.expires_at) {
+                    (Some(r), _) => format!("revoked {}", when(r)),
+                    (None, Some(e)) if e <= now => "expired".to_string(),
+                    _ => "valid".to_string(),
+                };
+                println!(
+                    "{}\t{}\t{}\t{}\t{}\t{}\t{}",
+                    t.id,
+                    t.role,
+                    t.label.as_deref().unwrap_or("-"),
+                    t.hint.map_or("-".to_string(), |h| format!("{h}…")),
+                    when(t.created_at),
+                    t.expires_at.map_or("never".to_string(), when),
+                    state
+                );
+            }
+        }
+        TokenCommand::Revoke { db, id } => {
+            rt.block_on(async {
+                let store = Store::open(&db).await?;
+                let t = store.revoke_token(id).await;
+                store.close().await;
+                t
+            })?;
+            println!("token {id} revoked");
+        }
+    }
     Ok(())
 }
 

@@ -16,6 +16,9 @@ use std::collections::BTreeMap;
 /// Default of `--max-runs-per-sweep`: larger grids are refused before anything is queued.
 pub const DEFAULT_MAX_RUNS: usize = 10_000;
 
+/// Longest sweep name, characters.
+pub const MAX_NAME_CHARS: usize = 200;
+
 /// A sweep as users post it (TOML file or JSON body; the same type).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -114,6 +117,12 @@ impl SweepSpec {
     pub fn expand(&self, max_runs: usize) -> Result<Vec<SweepRun>, SweepError> {
         if self.name.trim().is_empty() {
             return Err(SweepError::new("name", "must not be empty"));
+        }
+        if self.name.chars().count() > MAX_NAME_CHARS {
+            return Err(SweepError::new(
+                "name",
+                format!("at most {MAX_NAME_CHARS} characters"),
+            ));
         }
         if !self.base.is_object() {
             return Err(SweepError::new(

@@ -8,6 +8,13 @@
 #                                   and a later `run` goes on where it stopped
 #   studies/confinement.sh report   tables and figure from what has finished
 #   studies/confinement.sh floor    the floor-distance job (jobs/confinement-floor.toml)
+#   studies/confinement.sh snapshot write the finished results to studies/confinement/results.sql
+#
+# The database is not in the repository, its finished results are: results.sql (the results
+# and curves tables as SQL text) is loaded into a new database before anything is submitted,
+# so that on a fresh clone every finished run is answered from the result cache (same spec
+# hash and solver version) and only the rest is simulated. `run` snapshots after every
+# finished run.
 #
 # DS=/path/to/demsweep uses another binary (default target/release/demsweep, built if
 # NO_BUILD is unset). Each run's bed is cached in $DEMSWEEP_BED_CACHE (default
@@ -29,8 +36,42 @@ start_server() {
   "$DS" serve --db "$DB" --listen 127.0.0.1:$PORT >> "$DIR/server.log" 2>&1 &
   SERVER=$!
   trap 'kill $(jobs -p) 2>/dev/null; wait' EXIT
-  for _ in $(seq 100); do curl -sf "$DEMSWEEP_SERVER/healthz" > /dev/null && return; sleep 0.1; done
+  for _ in $(seq 100); do
+    curl -sf "$DEMSWEEP_SERVER/healthz" > /dev/null && { import_results; return; }
+    sleep 0.1
+  done
   echo "server did not start (see $DIR/server.log)" >&2; exit 1
+}
+
+# the finished results in and out of the database (python's sqlite3: no sqlite3 binary needed)
+RESULTS=$DIR/results.sql
+import_results() {
+  [ -s "$RESULTS" ] || return 0
+  python3 - "$DB" "$RESULTS" <<'PY'
+import sqlite3, sys
+con = sqlite3.connect(sys.argv[1], timeout=30)
+before = con.execute("SELECT count(*) FROM results").fetchone()[0]
+con.executescript(open(sys.argv[2]).read())
+after = con.execute("SELECT count(*) FROM results").fetchone()[0]
+print(f"results.sql: {after - before} results loaded ({after} in the database)")
+PY
+}
+snapshot() {
+  python3 - "$DB" "$RESULTS" <<'PY'
+import sqlite3, sys
+con = sqlite3.connect(sys.argv[1], timeout=30)
+lines = ["BEGIN;"]
+for table in ("results", "curves"):
+    cols = [r[1] for r in con.execute(f"PRAGMA table_info({table})")]
+    for row in con.execute(f"SELECT {', '.join(cols)} FROM {table} ORDER BY 1"):
+        vals = ", ".join("NULL" if v is None else str(v) if isinstance(v, (int, float))
+                         else "'" + str(v).replace("'", "''") + "'" for v in row)
+        lines.append(f"INSERT OR IGNORE INTO {table} ({', '.join(cols)}) VALUES ({vals});")
+lines.append("COMMIT;")
+open(sys.argv[2], "w").write("\n".join(lines) + "\n")
+n = con.execute("SELECT count(*) FROM results").fetchone()[0]
+print(f"{sys.argv[2]}: {n} results")
+PY
 }
 
 # submit JOB NAME GRID-EDIT: the job file with its grid narrowed (python edit of the TOML
@@ -52,12 +93,18 @@ PY
   echo "submitted $name as sweep $(cat "$DIR/$name.id")"
 }
 
-# work NAME: two one-thread workers until the server stops
+# work NAME: WORKERS (default 2) one-thread workers at nice 10 until the server stops; the
+# finished results are snapshotted whenever their number grows
 work() {
-  for w in 1 2; do
-    "$DS" worker --token "$(cat "$DIR/work.token")" --threads 1 --name "$1-$w" >> "$DIR/worker-$w.log" 2>&1 &
+  for w in $(seq "${WORKERS:-2}"); do
+    nice -n 10 "$DS" worker --token "$(cat "$DIR/work.token")" --threads 1 --name "$1-$w" >> "$DIR/worker-$w.log" 2>&1 &
   done
-  wait $SERVER
+  local seen=-1
+  while kill -0 $SERVER 2>/dev/null; do
+    n=$(python3 -c "import sqlite3,sys; print(sqlite3.connect(sys.argv[1], timeout=30).execute('SELECT count(*) FROM results').fetchone()[0])" "$DB")
+    if [ "$n" != "$seen" ]; then snapshot; seen=$n; fi
+    sleep 60
+  done
 }
 
 case "${1:-run}" in
@@ -73,6 +120,9 @@ case "${1:-run}" in
     start_server
     submit jobs/confinement-floor.toml confinement-floor "1, 2, 3" ""
     work floor
+    ;;
+  snapshot)
+    snapshot
     ;;
   report)
     start_server
@@ -97,5 +147,5 @@ case "${1:-run}" in
     fi
     echo "docs/confinement/: $(ls docs/confinement | tr '\n' ' ')"
     ;;
-  *) echo "usage: $0 run|floor|report" >&2; exit 2;;
+  *) echo "usage: $0 run|floor|report|snapshot" >&2; exit 2;;
 esac

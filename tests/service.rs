@@ -359,9 +359,14 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
     let v = srv.wait_sweep(id, 240, all_settled);
     assert_eq!(n(&v, "done"), 4, "{v}");
     assert_eq!(v["progress"], json!(1.0));
+    // a finished sweep says so in its state, not only in `finished`
+    assert_eq!(v["state"], "done", "{v}");
 
     let status = cli(&["status", &id.to_string()]);
     assert!(status.contains("done 4"), "{status}");
+    assert!(status.contains("(done)"), "{status}");
+    let list = srv.get("/api/v1/sweeps");
+    assert_eq!(list["items"][0]["counts"]["done"], 4, "{list}");
 
     let table = srv.get(&format!("/api/v1/tables/k-mu?sweep={id}"));
     let rows = table["series"][0]["rows"].as_array().unwrap();
@@ -441,7 +446,198 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
     );
     let doc = srv.http("GET", "/api/v1/openapi.json", None, None).unwrap();
     assert_eq!(doc.0, 200);
-    assert!(doc.1.contains("/leases/{lease}/complete"));
+    assert!(doc.1.contains("/api/v1/leases/{lease}/complete"));
+}
+
+/// Every operation of the generated document exists on the server, answers a caller without a
+/// token as its security says (401 with the ErrorBody, or 200 for the public ones), and
+/// declares its error answers and response schemas; every schema it references is defined.
+#[test]
+fn the_generated_openapi_document_is_the_router() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("openapi", &[]);
+    let (code, text) = srv.http("GET", "/api/v1/openapi.json", None, None).unwrap();
+    assert_eq!(code, 200, "{text}");
+    let doc: Value = serde_json::from_str(&text).unwrap();
+    assert!(doc["openapi"].as_str().unwrap().starts_with("3.1"), "{doc}");
+    assert_eq!(
+        doc["components"]["securitySchemes"]["bearer"]["scheme"], "bearer",
+        "{doc}"
+    );
+    let paths = doc["paths"].as_object().unwrap();
+    let mut ops = 0;
+    for (path, item) in paths {
+        for (method, op) in item.as_object().unwrap() {
+            if !["get", "post", "put", "delete"].contains(&method.as_str()) {
+                continue;
+            }
+            ops += 1;
+            let concrete = path.replace("{id}", "1").replace("{lease}", "nosuchlease");
+            let (code, body) = srv
+                .http(&method.to_uppercase(), &concrete, None, Some(""))
+                .unwrap();
+            let codes: Vec<&str> = op["responses"]
+                .as_object()
+                .unwrap()
+                .keys()
+                .map(String::as_str)
+                .collect();
+            if op.get("security").is_some() {
+                assert_eq!(code, 401, "{method} {path} without a token: {body}");
+                let e: Value = serde_json::from_str(&body).unwrap();
+                assert!(e["error"].is_string(), "{e}");
+                for c in ["400", "401", "403", "404", "422"] {
+                    assert!(codes.contains(&c), "{method} {path} lacks {c}: {codes:?}");
+                }
+                if path.starts_with("/api/v1/leases/") {
+                    assert!(codes.contains(&"409"), "{method} {path} lacks 409");
+                }
+                if method != "get" {
+                    assert!(codes.contains(&"413"), "{method} {path} lacks 413");
+                }
+            } else {
+                assert_eq!(code, 200, "{method} {path} is public: {body}");
+            }
+            assert!(
+                codes.iter().any(|c| c.starts_with('2')),
+                "{method} {path}: no success answer"
+            );
+        }
+    }
+    // the routes the README documents, all of them
+    for p in [
+        "/",
+        "/healthz",
+        "/metrics",
+        "/api/v1/openapi.json",
+        "/api/v1/sweeps",
+        "/api/v1/sweeps/{id}",
+        "/api/v1/sweeps/{id}/cancel",
+        "/api/v1/runs",
+        "/api/v1/runs/{id}",
+        "/api/v1/runs/{id}/curve",
+        "/api/v1/tables/k-mu",
+        "/api/v1/tables/field",
+        "/api/v1/workers",
+        "/api/v1/leases",
+        "/api/v1/leases/{lease}/heartbeat",
+        "/api/v1/leases/{lease}/checkpoint",
+        "/api/v1/leases/{lease}/complete",
+        "/api/v1/leases/{lease}/fail",
+        "/api/v1/leases/{lease}/release",
+    ] {
+        assert!(paths.contains_key(p), "{p} is not in the document");
+    }
+    assert_eq!(ops, 21, "operations in the document");
+    // every $ref resolves
+    let schemas = doc["components"]["schemas"].as_object().unwrap();
+    for r in text.split("\"$ref\":\"#/components/schemas/").skip(1) {
+        let name = &r[..r.find('"').unwrap()];
+        assert!(
+            schemas.contains_key(name),
+            "{name} is referenced, not defined"
+        );
+    }
+    for s in [
+        "SweepView",
+        "RunView",
+        "Lease",
+        "ClaimRequest",
+        "ErrorBody",
+        "Progress",
+    ] {
+        assert!(schemas.contains_key(s), "{s} missing: {:?}", schemas.keys());
+    }
+}
+
+/// Tokens are listed (never shown), expire, and are refused from the request after their
+/// revocation.
+#[test]
+fn tokens_are_listed_expire_and_are_revoked() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("tokens", &[]);
+    let db = srv.db.to_str().unwrap();
+    let cli = |args: &[&str]| {
+        let o = Command::new(BIN)
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .output()
+            .unwrap();
+        (
+            o.status.success(),
+            String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr),
+        )
+    };
+    let (ok, short) = cli(&[
+        "token",
+        "create",
+        "--db",
+        db,
+        "--role",
+        "submit",
+        "--label",
+        "ci-short",
+        "--expires-in",
+        "2s",
+    ]);
+    assert!(ok, "{short}");
+    let short = short.trim().to_string();
+    let (ok, long) = cli(&[
+        "token", "create", "--db", db, "--role", "submit", "--label", "alice",
+    ]);
+    assert!(ok, "{long}");
+    let long = long.trim().to_string();
+    for t in [&short, &long] {
+        let (code, body) = srv.http("GET", "/api/v1/sweeps", Some(t), None).unwrap();
+        assert_eq!(code, 200, "{body}");
+    }
+    let (ok, list) = cli(&["token", "list", "--db", db]);
+    assert!(ok, "{list}");
+    assert!(
+        list.contains("ci-short") && list.contains("alice"),
+        "{list}"
+    );
+    assert!(list.contains(&short[..7]), "the hint is listed: {list}");
+    assert!(
+        !list.contains(&short) && !list.contains(&long),
+        "a token is shown: {list}"
+    );
+    // revoke alice's token by its id in the list
+    let id = list
+        .lines()
+        .find(|l| l.contains("alice"))
+        .and_then(|l| l.split('\t').next())
+        .unwrap()
+        .to_string();
+    let (ok, out) = cli(&["token", "revoke", "--db", db, &id]);
+    assert!(ok, "{out}");
+    let (code, _) = srv
+        .http("GET", "/api/v1/sweeps", Some(&long), None)
+        .unwrap();
+    assert_eq!(code, 401, "a revoked token is refused");
+    let (ok, out) = cli(&["token", "revoke", "--db", db, "99999"]);
+    assert!(!ok && out.contains("token 99999 not found"), "{out}");
+    let (ok, out) = cli(&[
+        "token",
+        "create",
+        "--db",
+        db,
+        "--role",
+        "submit",
+        "--expires-in",
+        "3",
+    ]);
+    assert!(!ok && out.contains("no unit"), "{out}");
+    std::thread::sleep(Duration::from_millis(2100));
+    let (code, _) = srv
+        .http("GET", "/api/v1/sweeps", Some(&short), None)
+        .unwrap();
+    assert_eq!(code, 401, "an expired token is refused");
+    let (_, list) = cli(&["token", "list", "--db", db]);
+    assert!(
+        list.contains("expired") && list.contains("revoked"),
+        "{list}"
+    );
 }
 
 #[test]
@@ -1304,4 +1500,100 @@ fn dashboard_in_a_headless_browser_shows_the_sweep_and_draws_the_charts() {
     let kmu = &kmu[..kmu.find("</svg>").unwrap()];
     assert!(kmu.contains("paper, Eq. 10"), "{kmu}");
     assert!(kmu.contains("class=\"line\""), "Eq. 10 is drawn: {kmu}");
+}
+
+/// The server process's peak resident memory so far (VmHWM), bytes.
+fn peak_rss(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let kb: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap();
+    kb * 1024
+}
+
+/// One binary PUT written in 1 MiB pieces, as a worker streams it; (status, body).
+fn put_streamed(port: u16, path: &str, token: &str, data: &[u8]) -> (u16, String) {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(120))).unwrap();
+    let head = format!(
+        "PUT {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\
+         Authorization: Bearer {token}\r\nContent-Type: application/octet-stream\r\n\
+         Content-Length: {}\r\n\r\n",
+        data.len()
+    );
+    s.write_all(head.as_bytes()).unwrap();
+    for piece in data.chunks(1 << 20) {
+        if s.write_all(piece).is_err() {
+            break; // the server answered early (413) and closed
+        }
+    }
+    let mut raw = Vec::new();
+    let _ = s.read_to_end(&mut raw);
+    let text = String::from_utf8_lossy(&raw).to_string();
+    let status = text
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    (status, text)
+}
+
+/// Checkpoints are streamed into the database in chunks and out of it: a 64 MB upload round
+/// trips byte for byte while the server's peak memory grows by far less than the upload, and
+/// an upload over the limit is refused (413) without touching the stored one.
+#[test]
+fn checkpoints_stream_in_and_out_in_chunks() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("chunks", &["--max-checkpoint-bytes", "70000000"]);
+    let pid = srv.proc.as_ref().unwrap().0.id();
+    srv.submit(&json!({ "name": "c", "base": base(0.05) }));
+    let (code, lease) = srv.post("/api/v1/leases", &srv.work, &json!({ "worker": "w" }));
+    assert_eq!(code, 200, "{lease}");
+    let lease = lease["lease"].as_str().unwrap().to_string();
+    let path = format!("/api/v1/leases/{lease}/checkpoint");
+    // 64 MB that no compression or dedup could shrink: a xorshift stream
+    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+    let data: Vec<u8> = (0..64_000_000)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 24) as u8
+        })
+        .collect();
+    let before = peak_rss(pid);
+    let (code, text) = put_streamed(srv.port, &format!("{path}?steps_done=7"), &srv.work, &data);
+    assert_eq!(code, 204, "{text}");
+    let grew = peak_rss(pid).saturating_sub(before);
+    assert!(
+        grew < 32_000_000,
+        "the server's peak memory grew by {grew} bytes for a 64 MB upload"
+    );
+    let fetch = || {
+        reqwest::blocking::Client::new()
+            .get(format!("{}{path}", srv.url()))
+            .bearer_auth(&srv.work)
+            .send()
+            .unwrap()
+            .bytes()
+            .unwrap()
+    };
+    let back = fetch();
+    assert_eq!(back.len(), data.len());
+    assert!(back[..] == data[..], "the checkpoint came back changed");
+    // over the limit: refused, and the stored checkpoint is still the first one
+    let big = vec![7u8; 71_000_000];
+    let (code, text) = put_streamed(srv.port, &path, &srv.work, &big);
+    assert_eq!(code, 413, "{text}");
+    assert!(
+        fetch()[..] == data[..],
+        "a refused upload changed the checkpoint"
+    );
+    // a second upload replaces the first; the first one's chunks are gone
+    let (code, text) = put_streamed(srv.port, &path, &srv.work, &data[..5_000_000]);
+    assert_eq!(code, 204, "{text}");
+    assert_eq!(fetch().len(), 5_000_000);
 }

@@ -7,10 +7,17 @@ use crate::analysis::{
     field_table, fit_curve, k_mu_table, CurveFit, FitOptions, Normalisation, RunSummary,
 };
 use crate::curve::Curve;
+use crate::protocol::{
+    default_limit, CheckpointQuery, ClaimRequest, CompleteReply, CompleteRequest, CurveView,
+    ErrorBody, FailRequest, FieldQuery, FitOutcome, Health, HeartbeatAction, HeartbeatReply,
+    KMuQuery, Lease, PageQuery, Progress, RunCounts, RunPage, RunState, RunStateReply, RunView,
+    RunsQuery, SweepCancelled, SweepCreated, SweepPage, SweepSpecBody, SweepState, SweepView,
+    TableFormat, WorkerList, WorkerView,
+};
 use crate::runner::RunRecord;
-use crate::spec::RunSpec;
+use crate::spec::{RawRunSpec, RunSpec};
 use crate::store::{
-    now_ms, Counts, HeartbeatAnswer, HeartbeatProgress, Role, RunRow, Store, StoreError,
+    now_ms, Counts, HeartbeatAnswer, Role, RunRow, Store, StoreError, StoredCheckpoint,
 };
 use crate::sweep::{SweepError, SweepSpec};
 use axum::body::Body;
@@ -19,15 +26,20 @@ use axum::http::request::Parts;
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
-use axum::{Json, Router};
-use serde::Deserialize;
+use axum::{Extension, Json, Router};
+use futures_util::StreamExt;
+use openapi::{InputErrors, LeaseErrors, ReadErrors};
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::Histogram;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Instant;
+use utoipa::ToSchema;
+use utoipa_axum::{router::OpenApiRouter, routes};
 
 /// Server settings (`demsweep serve` flags).
 #[derive(Debug, Clone)]
@@ -174,22 +186,21 @@ impl IntoResponse for ApiError {
         if status == StatusCode::INTERNAL_SERVER_ERROR {
             tracing::error!(error = %self, "internal error");
         }
-        let mut body = json!({ "error": self.to_string() });
-        match &self {
-            ApiError::Invalid(e) => {
-                body["field"] = json!(e.field);
-                body["rule"] = json!(e.rule);
-            }
+        let (field, rule) = match &self {
+            ApiError::Invalid(e) => (Some(e.field.clone()), Some(e.rule.clone())),
             ApiError::BadRequest { field, rule } | ApiError::Malformed { field, rule } => {
-                body["field"] = json!(field);
-                body["rule"] = json!(rule);
+                (Some(field.clone()), Some(rule.clone()))
             }
             ApiError::TooLarge { limit } => {
-                body["field"] = json!("body");
-                body["rule"] = json!(format!("at most {limit} bytes"));
+                (Some("body".into()), Some(format!("at most {limit} bytes")))
             }
-            _ => {}
-        }
+            _ => (None, None),
+        };
+        let body = ErrorBody {
+            error: self.to_string(),
+            field,
+            rule,
+        };
         let mut resp = (status, Json(body)).into_response();
         // Answered before the request body was read: the connection cannot be reused (the
         // unread body would be taken for the next request), so say so instead of dropping it.
@@ -221,25 +232,60 @@ fn bad(field: &str, rule: impl Into<String>) -> ApiError {
     }
 }
 
-/// Claim latencies, for `/metrics` (a Prometheus histogram, seconds).
-#[derive(Debug, Default)]
-struct Histogram {
-    counts: [u64; BUCKETS.len()],
-    count: u64,
-    sum: f64,
+/// The server's own metrics (`/metrics`, Prometheus text format): the claim latency
+/// histogram lives here between scrapes; the gauges are read from the database at each scrape.
+struct Metrics {
+    registry: prometheus_client::registry::Registry,
+    claim_seconds: Histogram,
+    runs: Family<StateLabel, Gauge>,
+    active_leases: Gauge,
+    workers_recent: Gauge,
+    workers_known: Gauge,
+    sweeps: Gauge,
 }
 
-const BUCKETS: [f64; 8] = [0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 1.0];
+#[derive(Clone, Debug, Hash, PartialEq, Eq, prometheus_client::encoding::EncodeLabelSet)]
+struct StateLabel {
+    state: &'static str,
+}
 
-impl Histogram {
-    fn observe(&mut self, v: f64) {
-        for (i, b) in BUCKETS.iter().enumerate() {
-            if v <= *b {
-                self.counts[i] += 1;
-            }
+impl Metrics {
+    fn new() -> Metrics {
+        let mut registry = prometheus_client::registry::Registry::with_prefix("demsweep");
+        let claim_seconds = Histogram::new([0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 1.0]);
+        let runs = Family::<StateLabel, Gauge>::default();
+        let (active_leases, workers_recent, workers_known, sweeps) = Default::default();
+        registry.register(
+            "claim_seconds",
+            "Latency of lease claims, s",
+            claim_seconds.clone(),
+        );
+        registry.register("runs", "Runs by state", runs.clone());
+        registry.register(
+            "active_leases",
+            "Leases that have not expired",
+            Gauge::clone(&active_leases),
+        );
+        registry.register(
+            "workers",
+            "Workers seen in the last 60 s",
+            Gauge::clone(&workers_recent),
+        );
+        registry.register(
+            "workers_known",
+            "Workers ever registered",
+            Gauge::clone(&workers_known),
+        );
+        registry.register("sweeps", "Sweeps stored", Gauge::clone(&sweeps));
+        Metrics {
+            registry,
+            claim_seconds,
+            runs,
+            active_leases,
+            workers_recent,
+            workers_known,
+            sweeps,
         }
-        self.count += 1;
-        self.sum += v;
     }
 }
 
@@ -248,7 +294,7 @@ impl Histogram {
 pub struct AppState {
     store: Store,
     cfg: Arc<ServerConfig>,
-    claims: Arc<Mutex<Histogram>>,
+    metrics: Arc<Metrics>,
 }
 
 /// The server's errors outside requests.
@@ -267,10 +313,10 @@ pub async fn serve(cfg: ServerConfig) -> Result<(), ServeError> {
     let listener = tokio::net::TcpListener::bind(cfg.listen).await?;
     let addr = listener.local_addr()?;
     tracing::info!(%addr, db = %cfg.db.display(), "demsweep server listening");
-    let app = router(AppState {
+    let (app, _) = router(AppState {
         store: store.clone(),
         cfg: Arc::new(cfg),
-        claims: Arc::default(),
+        metrics: Arc::new(Metrics::new()),
     });
     axum::serve(listener, app)
         .with_graceful_shutdown(shutdown_signal())
@@ -299,49 +345,63 @@ pub async fn shutdown_signal() {
     tokio::select! { _ = ctrl_c => {}, _ = term => {} }
 }
 
-/// The router; public for tests that drive it in process. Every route under `/api/v1`
-/// but the OpenAPI document sits in a sub-router whose role is checked by a layer, before
-/// any extractor runs: a route cannot be added without its role, and a bad path or query
-/// answers 401/403 to a caller without a token, not 400.
-pub fn router(st: AppState) -> Router {
-    let submit = Router::new()
-        .route("/sweeps", post(create_sweep).get(list_sweeps))
-        .route("/sweeps/{id}", get(get_sweep))
-        .route("/sweeps/{id}/cancel", post(cancel_sweep))
-        .route("/runs", get(list_runs))
-        .route("/runs/{id}", get(get_run))
-        .route("/runs/{id}/curve", get(get_curve))
-        .route("/tables/k-mu", get(table_k_mu))
-        .route("/tables/field", get(table_field))
-        .route("/workers", get(list_workers))
-        .route_layer(middleware::from_fn_with_state(st.clone(), require_submit));
-    let work = Router::new()
-        .route("/leases", post(claim))
-        .route("/leases/{lease}/heartbeat", post(heartbeat))
-        .route(
-            "/leases/{lease}/checkpoint",
-            get(get_checkpoint).put(put_checkpoint),
-        )
-        .route("/leases/{lease}/complete", post(complete))
-        .route("/leases/{lease}/fail", post(fail))
-        .route("/leases/{lease}/release", post(release))
-        .route_layer(middleware::from_fn_with_state(st.clone(), require_work));
-    let api = Router::new()
+/// The OpenAPI document of the API, as the server serves it at `/api/v1/openapi.json`
+/// (generated from the routes: see [`router`]).
+pub fn openapi_document() -> utoipa::openapi::OpenApi {
+    api_routes().split_for_parts().1
+}
+
+/// Every route, registered through utoipa so that none exists without its entry in the
+/// document (paths, parameters, bodies, status codes, schemas, security). The routes under
+/// `/api/v1` sit in one sub-router per role, checked by a layer before any extractor runs:
+/// a route cannot be added without its role, and a bad path or query answers 401/403 to a
+/// caller without a token, not 400.
+fn api_routes() -> OpenApiRouter<AppState> {
+    let submit = OpenApiRouter::new()
+        .routes(routes!(create_sweep, list_sweeps))
+        .routes(routes!(get_sweep))
+        .routes(routes!(cancel_sweep))
+        .routes(routes!(list_runs))
+        .routes(routes!(get_run))
+        .routes(routes!(get_curve))
+        .routes(routes!(table_k_mu))
+        .routes(routes!(table_field))
+        .routes(routes!(list_workers))
+        .route_layer(middleware::from_fn(require_submit));
+    let work = OpenApiRouter::new()
+        .routes(routes!(claim))
+        .routes(routes!(heartbeat))
+        .routes(routes!(get_checkpoint, put_checkpoint))
+        .routes(routes!(complete))
+        .routes(routes!(fail))
+        .routes(routes!(release))
+        .route_layer(middleware::from_fn(require_work));
+    let api = OpenApiRouter::new()
         .merge(submit)
         .merge(work)
-        .route("/openapi.json", get(openapi_doc));
-    Router::new()
-        .route("/", get(dashboard))
-        .route("/healthz", get(healthz))
-        .route("/metrics", get(metrics))
+        .routes(routes!(openapi_doc));
+    OpenApiRouter::with_openapi(openapi::base())
+        .routes(routes!(dashboard))
+        .routes(routes!(healthz))
+        .routes(routes!(metrics))
         .nest("/api/v1", api)
+}
+
+/// The router and its OpenAPI document; public for tests that drive it in process.
+pub fn router(st: AppState) -> (Router, utoipa::openapi::OpenApi) {
+    let (routes, doc) = api_routes().split_for_parts();
+    let served = Arc::new(doc.clone());
+    let app = routes
         // Bodies are read with explicit limits below; no extractor-level default.
         .layer(axum::extract::DefaultBodyLimit::disable())
-        .with_state(st)
+        .layer(Extension(served))
+        .layer(Extension(st.clone()))
+        .with_state(st);
+    (app, doc)
 }
 
 /// The submit role's layer (admin passes too).
-async fn require_submit(State(st): State<AppState>, req: Request, next: Next) -> Response {
+async fn require_submit(Extension(st): Extension<AppState>, req: Request, next: Next) -> Response {
     match require(&st, req.headers(), Role::Submit).await {
         Ok(_) => next.run(req).await,
         Err(e) => e.into_response(),
@@ -349,7 +409,7 @@ async fn require_submit(State(st): State<AppState>, req: Request, next: Next) ->
 }
 
 /// The work role's layer (admin passes too).
-async fn require_work(State(st): State<AppState>, req: Request, next: Next) -> Response {
+async fn require_work(Extension(st): Extension<AppState>, req: Request, next: Next) -> Response {
     match require(&st, req.headers(), Role::Work).await {
         Ok(_) => next.run(req).await,
         Err(e) => e.into_response(),
@@ -462,41 +522,37 @@ fn text(content_type: &'static str, body: String) -> Response {
     ([(header::CONTENT_TYPE, content_type)], body).into_response()
 }
 
-/// Pagination of lists: `limit` (default 100, at most 1000) and `offset`.
-#[derive(Debug, Deserialize)]
-struct Page {
-    #[serde(default = "default_limit")]
-    limit: i64,
-    #[serde(default)]
-    offset: i64,
-}
-
-fn default_limit() -> i64 {
-    100
-}
-
-impl Page {
-    fn checked(&self) -> ApiResult<(i64, i64)> {
-        if !(1..=1000).contains(&self.limit) {
-            return Err(bad("limit", "must lie in 1..=1000"));
-        }
-        if self.offset < 0 {
-            return Err(bad("offset", "must be >= 0"));
-        }
-        Ok((self.limit, self.offset))
+fn checked_page(limit: i64, offset: i64) -> ApiResult<(i64, i64)> {
+    if !(1..=1000).contains(&limit) {
+        return Err(bad("limit", "must lie in 1..=1000"));
     }
+    if offset < 0 {
+        return Err(bad("offset", "must be >= 0"));
+    }
+    Ok((limit, offset))
+}
+
+fn state_of(s: &str) -> ApiResult<RunState> {
+    Ok(crate::store::parse_state(s)?)
 }
 
 // ------------------------------------------------------------------------ public routes
 
+/// Liveness: the database answers.
+#[utoipa::path(get, path = "/healthz", tag = "public",
+    responses((status = 200, description = "The server and its database answer", body = Health)))]
 #[tracing::instrument(skip_all)]
-async fn healthz(State(st): State<AppState>) -> ApiResult<Json<Value>> {
+async fn healthz(State(st): State<AppState>) -> ApiResult<Json<Health>> {
     st.store.numbers(60_000).await?;
-    Ok(Json(
-        json!({ "status": "ok", "solver_version": crate::dem::SOLVER_VERSION }),
-    ))
+    Ok(Json(Health {
+        status: "ok".into(),
+        solver_version: crate::dem::SOLVER_VERSION.into(),
+    }))
 }
 
+/// The dashboard (one HTML page that polls the API with a submit token).
+#[utoipa::path(get, path = "/", tag = "public",
+    responses((status = 200, description = "The dashboard", body = String, content_type = "text/html")))]
 #[tracing::instrument(skip_all)]
 async fn dashboard() -> Response {
     text(
@@ -505,59 +561,49 @@ async fn dashboard() -> Response {
     )
 }
 
+/// This document.
+#[utoipa::path(get, path = "/openapi.json", tag = "public",
+    responses((status = 200, description = "The OpenAPI 3.1 document of this API", body = Object)))]
 #[tracing::instrument(skip_all)]
-async fn openapi_doc() -> Json<Value> {
-    Json(openapi::document())
+async fn openapi_doc(Extension(doc): Extension<Arc<utoipa::openapi::OpenApi>>) -> Response {
+    Json(doc.as_ref()).into_response()
 }
 
+/// Prometheus metrics: runs by state, leases, workers, sweeps, claim latency.
+#[utoipa::path(get, path = "/metrics", tag = "public",
+    responses((status = 200, description = "OpenMetrics text format", body = String, content_type = "application/openmetrics-text")))]
 #[tracing::instrument(skip_all)]
 async fn metrics(State(st): State<AppState>) -> ApiResult<Response> {
     let n = st.store.numbers(60_000).await?;
-    let mut s = String::new();
-    s.push_str("# HELP demsweep_runs Runs by state.\n# TYPE demsweep_runs gauge\n");
-    for state in ["queued", "leased", "done", "failed", "cancelled"] {
+    let m = &st.metrics;
+    for state in RunState::ALL {
         let v = n
             .runs_by_state
             .iter()
-            .find(|(k, _)| k == state)
+            .find(|(k, _)| k == state.as_str())
             .map_or(0, |(_, v)| *v);
-        s.push_str(&format!("demsweep_runs{{state=\"{state}\"}} {v}\n"));
+        m.runs
+            .get_or_create(&StateLabel {
+                state: state.as_str(),
+            })
+            .set(v);
     }
-    s.push_str("# HELP demsweep_active_leases Leases that have not expired.\n");
-    s.push_str("# TYPE demsweep_active_leases gauge\n");
-    s.push_str(&format!("demsweep_active_leases {}\n", n.active_leases));
-    s.push_str("# HELP demsweep_workers Workers seen in the last 60 s.\n");
-    s.push_str("# TYPE demsweep_workers gauge\n");
-    s.push_str(&format!("demsweep_workers {}\n", n.workers_recent));
-    s.push_str("# HELP demsweep_workers_known Workers ever registered.\n");
-    s.push_str("# TYPE demsweep_workers_known gauge\n");
-    s.push_str(&format!("demsweep_workers_known {}\n", n.workers_total));
-    s.push_str("# HELP demsweep_sweeps Sweeps stored.\n# TYPE demsweep_sweeps gauge\n");
-    s.push_str(&format!("demsweep_sweeps {}\n", n.sweeps));
-    let h = st
-        .claims
-        .lock()
-        .map_err(|_| ApiError::Internal("metrics lock poisoned".into()))?;
-    s.push_str("# HELP demsweep_claim_seconds Latency of lease claims.\n");
-    s.push_str("# TYPE demsweep_claim_seconds histogram\n");
-    for (i, b) in BUCKETS.iter().enumerate() {
-        s.push_str(&format!(
-            "demsweep_claim_seconds_bucket{{le=\"{b}\"}} {}\n",
-            h.counts[i]
-        ));
-    }
-    s.push_str(&format!(
-        "demsweep_claim_seconds_bucket{{le=\"+Inf\"}} {}\n",
-        h.count
-    ));
-    s.push_str(&format!("demsweep_claim_seconds_sum {}\n", h.sum));
-    s.push_str(&format!("demsweep_claim_seconds_count {}\n", h.count));
-    Ok(text("text/plain; version=0.0.4", s))
+    m.active_leases.set(n.active_leases);
+    m.workers_recent.set(n.workers_recent);
+    m.workers_known.set(n.workers_total);
+    m.sweeps.set(n.sweeps);
+    let mut s = String::new();
+    prometheus_client::encoding::text::encode(&mut s, &m.registry)
+        .map_err(|e| ApiError::Internal(format!("metrics: {e}")))?;
+    Ok(text(
+        "application/openmetrics-text; version=1.0.0; charset=utf-8",
+        s,
+    ))
 }
 
 // ------------------------------------------------------------------------ sweeps
 
-fn sweep_json(row: &crate::store::SweepRow, counts: &Counts) -> ApiResult<Value> {
+fn sweep_view(row: &crate::store::SweepRow, counts: &Counts) -> ApiResult<SweepView> {
     let spec: Value = serde_json::from_str(&row.spec_json).map_err(StoreError::from)?;
     let settled = (counts.done + counts.failed + counts.cancelled) as f64;
     let progress = if counts.total > 0 {
@@ -575,32 +621,49 @@ fn sweep_json(row: &crate::store::SweepRow, counts: &Counts) -> ApiResult<Value>
     } else {
         None
     };
-    Ok(json!({
-        "id": row.id,
-        "name": row.name,
-        "state": row.state,
-        "recompute": row.recompute,
-        "created_at": row.created_at,
-        "spec": spec,
-        "runs": counts.total,
-        "counts": {
-            "queued": counts.queued,
-            "leased": counts.leased,
-            "done": counts.done,
-            "failed": counts.failed,
-            "cancelled": counts.cancelled,
+    let state = match row.state.as_str() {
+        "cancelled" => SweepState::Cancelled,
+        "active" if open == 0 => SweepState::Done,
+        "active" => SweepState::Active,
+        other => {
+            return Err(StoreError::Corrupt {
+                what: "sweep state",
+                value: other.into(),
+            }
+            .into())
+        }
+    };
+    Ok(SweepView {
+        id: row.id,
+        name: row.name.clone(),
+        state,
+        recompute: row.recompute,
+        created_at: row.created_at,
+        spec,
+        runs: counts.total,
+        counts: RunCounts {
+            queued: counts.queued,
+            leased: counts.leased,
+            done: counts.done,
+            failed: counts.failed,
+            cancelled: counts.cancelled,
         },
-        "progress": progress,
-        "eta_s": eta_s,
-        "finished": open == 0,
-    }))
+        progress,
+        eta_s,
+        finished: open == 0,
+    })
 }
 
+/// Create a sweep from a sweep spec (docs/model.md "Sweeps"): every run is checked with
+/// the solver's rules and the server's budget before anything is stored.
+#[utoipa::path(post, path = "/sweeps", tag = "submit", security(("bearer" = [])),
+    request_body = SweepSpecBody,
+    responses((status = 201, description = "Created; runs with a cached result are done at once", body = SweepCreated), InputErrors))]
 #[tracing::instrument(skip_all)]
 async fn create_sweep(
     State(st): State<AppState>,
     body: Body,
-) -> ApiResult<(StatusCode, Json<Value>)> {
+) -> ApiResult<(StatusCode, Json<SweepCreated>)> {
     let bytes = read_body(body, st.cfg.max_body_bytes).await?;
     let text = std::str::from_utf8(&bytes).map_err(|_| bad("body", "must be UTF-8 JSON"))?;
     let spec = SweepSpec::from_json(text)?;
@@ -615,93 +678,125 @@ async fn create_sweep(
     tracing::info!(sweep = id, runs = runs.len(), cached, "sweep created");
     Ok((
         StatusCode::CREATED,
-        Json(json!({ "id": id, "runs": runs.len(), "cached": cached })),
+        Json(SweepCreated {
+            id,
+            runs: runs.len() as u64,
+            cached: cached as u64,
+        }),
     ))
 }
 
+/// Sweeps, newest first.
+#[utoipa::path(get, path = "/sweeps", tag = "submit", security(("bearer" = [])), params(PageQuery),
+    responses((status = 200, description = "A page of sweeps", body = SweepPage), ReadErrors))]
 #[tracing::instrument(skip_all)]
 async fn list_sweeps(
     State(st): State<AppState>,
-    ApiQuery(page): ApiQuery<Page>,
-) -> ApiResult<Json<Value>> {
-    let (limit, offset) = page.checked()?;
+    ApiQuery(page): ApiQuery<PageQuery>,
+) -> ApiResult<Json<SweepPage>> {
+    let (limit, offset) = checked_page(page.limit, page.offset)?;
     let (rows, total) = st.store.list_sweeps(limit, offset).await?;
-    let mut items = Vec::with_capacity(rows.len());
-    for row in &rows {
-        let counts = st.store.sweep_counts(row.id).await?;
-        items.push(sweep_json(row, &counts)?);
-    }
-    Ok(Json(
-        json!({ "items": items, "total": total, "limit": limit, "offset": offset }),
-    ))
+    let ids: Vec<i64> = rows.iter().map(|r| r.id).collect();
+    let counts = st.store.sweeps_counts(&ids).await?;
+    let items = rows
+        .iter()
+        .zip(&counts)
+        .map(|(row, (_, c))| sweep_view(row, c))
+        .collect::<ApiResult<Vec<_>>>()?;
+    Ok(Json(SweepPage {
+        items,
+        total,
+        limit,
+        offset,
+    }))
 }
 
+/// One sweep with its counts, progress and ETA.
+#[utoipa::path(get, path = "/sweeps/{id}", tag = "submit", security(("bearer" = [])),
+    params(("id" = i64, Path, description = "Sweep id")),
+    responses((status = 200, description = "The sweep", body = SweepView), ReadErrors))]
 #[tracing::instrument(skip(st))]
 async fn get_sweep(
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<SweepView>> {
     let row = st.store.get_sweep(id).await?;
     let counts = st.store.sweep_counts(id).await?;
-    Ok(Json(sweep_json(&row, &counts)?))
+    Ok(Json(sweep_view(&row, &counts)?))
 }
 
+/// Cancel a sweep: queued runs are cancelled now, leased ones at their next heartbeat or
+/// when their lease ends. A body, if sent, is read and ignored.
+#[utoipa::path(post, path = "/sweeps/{id}/cancel", tag = "submit", security(("bearer" = [])),
+    params(("id" = i64, Path, description = "Sweep id")),
+    responses((status = 200, description = "Cancelled", body = SweepCancelled), InputErrors))]
 #[tracing::instrument(skip(st, body))]
 async fn cancel_sweep(
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
     body: Body,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<SweepCancelled>> {
     // no body is needed, but one sent is read, so the connection stays usable
     read_body(body, st.cfg.max_body_bytes).await?;
     let cancelled = st.store.cancel_sweep(id).await?;
     tracing::info!(sweep = id, cancelled, "sweep cancelled");
-    Ok(Json(
-        json!({ "id": id, "state": "cancelled", "runs_cancelled": cancelled }),
-    ))
+    Ok(Json(SweepCancelled {
+        id,
+        state: SweepState::Cancelled,
+        runs_cancelled: cancelled,
+    }))
 }
 
 // ------------------------------------------------------------------------ runs
 
-fn parse_opt_json(s: &Option<String>) -> Value {
-    s.as_deref()
-        .and_then(|t| serde_json::from_str(t).ok())
-        .unwrap_or(Value::Null)
-}
-
-fn run_json(r: &RunRow, full: bool) -> Value {
-    let mut v = json!({
-        "id": r.id,
-        "sweep_id": r.sweep_id,
-        "index": r.idx,
-        "state": r.state,
-        "params": serde_json::from_str::<Value>(&r.params_json).unwrap_or(Value::Null),
-        "spec_hash": r.spec_hash,
-        "solver_version": r.solver_version,
-        "attempts": r.attempts,
-        "failures": r.failures,
-        "last_error": r.last_error,
-        "cached": r.cached,
-        "worker_id": r.worker_id,
-        "progress": {
-            "depth_m": r.depth_m,
-            "target_depth_m": r.target_depth_m,
-            "steps_done": r.steps_done,
-            "steps_total": r.steps_total,
-            "eta_s": r.eta_s,
+fn run_view(r: &RunRow, full: bool) -> ApiResult<RunView> {
+    let params: BTreeMap<String, Value> =
+        serde_json::from_str(&r.params_json).map_err(StoreError::from)?;
+    let fit = r
+        .fit_json
+        .as_deref()
+        .map(serde_json::from_str::<FitOutcome>)
+        .transpose()
+        .map_err(StoreError::from)?;
+    let (spec, metrics, lease_expires) = if full {
+        (
+            Some(serde_json::from_str::<RawRunSpec>(&r.spec_json).map_err(StoreError::from)?),
+            r.metrics_json
+                .as_deref()
+                .map(serde_json::from_str::<RunRecord>)
+                .transpose()
+                .map_err(StoreError::from)?,
+            r.lease_expires,
+        )
+    } else {
+        (None, None, None)
+    };
+    Ok(RunView {
+        id: r.id,
+        sweep_id: r.sweep_id,
+        index: r.idx,
+        state: state_of(&r.state)?,
+        params,
+        spec_hash: r.spec_hash.clone(),
+        solver_version: r.solver_version.clone(),
+        attempts: r.attempts,
+        failures: r.failures,
+        last_error: r.last_error.clone(),
+        cached: r.cached,
+        worker_id: r.worker_id,
+        progress: Progress {
+            depth_m: r.depth_m,
+            target_depth_m: r.target_depth_m,
+            steps_done: r.steps_done,
+            steps_total: r.steps_total,
+            eta_s: r.eta_s,
         },
-        "fit": parse_opt_json(&r.fit_json),
-    });
-    if full {
-        v["spec"] = serde_json::from_str::<Value>(&r.spec_json).unwrap_or(Value::Null);
-        v["metrics"] = parse_opt_json(&r.metrics_json);
-        v["lease_expires"] = json!(r.lease_expires);
-    }
-    v
+        fit,
+        spec,
+        metrics,
+        lease_expires,
+    })
 }
-
-/// The states a run can be in (the `state=` filter of `/runs`).
-const RUN_STATES: [&str; 5] = ["queued", "leased", "done", "failed", "cancelled"];
 
 /// Whether a stored value matches a query-string filter (numbers compare as numbers).
 fn matches(v: &Value, want: &str) -> bool {
@@ -716,52 +811,55 @@ fn matches(v: &Value, want: &str) -> bool {
     }
 }
 
+/// A sweep's runs in grid order; other query keys filter on the run spec by dotted path.
+#[utoipa::path(get, path = "/runs", tag = "submit", security(("bearer" = [])), params(RunsQuery),
+    responses((status = 200, description = "A page of runs", body = RunPage), ReadErrors))]
 #[tracing::instrument(skip(st))]
 async fn list_runs(
     State(st): State<AppState>,
     ApiQuery(mut q): ApiQuery<BTreeMap<String, String>>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<RunPage>> {
     let sweep: i64 = q
         .remove("sweep")
         .ok_or_else(|| bad("sweep", "is required"))?
         .parse()
         .map_err(|_| bad("sweep", "must be a sweep id"))?;
-    let page = Page {
-        limit: match q.remove("limit") {
-            Some(s) => s.parse().map_err(|_| bad("limit", "must be an integer"))?,
-            None => default_limit(),
-        },
-        offset: match q.remove("offset") {
-            Some(s) => s.parse().map_err(|_| bad("offset", "must be an integer"))?,
-            None => 0,
-        },
+    let limit = match q.remove("limit") {
+        Some(s) => s.parse().map_err(|_| bad("limit", "must be an integer"))?,
+        None => default_limit(),
     };
-    let (limit, offset) = page.checked()?;
-    let state = q.remove("state");
-    if let Some(s) = state.as_deref() {
-        if !RUN_STATES.contains(&s) {
-            return Err(bad(
-                "state",
-                format!("must be one of {}", RUN_STATES.join(", ")),
-            ));
-        }
-    }
+    let offset = match q.remove("offset") {
+        Some(s) => s.parse().map_err(|_| bad("offset", "must be an integer"))?,
+        None => 0,
+    };
+    let (limit, offset) = checked_page(limit, offset)?;
+    let state = match q.remove("state") {
+        Some(s) => Some(RunState::parse(&s).ok_or_else(|| {
+            let names: Vec<&str> = RunState::ALL.iter().map(|s| s.as_str()).collect();
+            bad("state", format!("must be one of {}", names.join(", ")))
+        })?),
+        None => None,
+    };
+    let state = state.map(RunState::as_str);
     st.store.get_sweep(sweep).await?;
     if q.is_empty() {
-        let (rows, total) = st
-            .store
-            .list_runs_page(sweep, state.as_deref(), limit, offset)
-            .await?;
-        let items: Vec<Value> = rows.iter().map(|r| run_json(r, false)).collect();
-        return Ok(Json(
-            json!({ "items": items, "total": total, "limit": limit, "offset": offset }),
-        ));
+        let (rows, total) = st.store.list_runs_page(sweep, state, limit, offset).await?;
+        let items = rows
+            .iter()
+            .map(|r| run_view(r, false))
+            .collect::<ApiResult<Vec<_>>>()?;
+        return Ok(Json(RunPage {
+            items,
+            total,
+            limit,
+            offset,
+        }));
     }
-    let rows = st.store.list_runs(sweep, state.as_deref()).await?;
+    let rows = st.store.list_runs(sweep, state).await?;
     // Remaining keys filter on the run's full spec, by dotted path; a path that is no
     // run's spec field (nor a default one) is refused: a typo once returned nothing, silently.
     let mut known: std::collections::BTreeSet<String> = crate::analysis::table::flatten_params(
-        &serde_json::to_value(crate::spec::RawRunSpec::default()).map_err(StoreError::from)?,
+        &serde_json::to_value(RawRunSpec::default()).map_err(StoreError::from)?,
     )
     .into_keys()
     .collect();
@@ -783,23 +881,38 @@ async fn list_runs(
             "is not a run-spec field (filters are dotted fields such as material.friction_pp)",
         ));
     }
-    let total = kept.len();
-    let items: Vec<Value> = kept
+    let total = kept.len() as i64;
+    let items = kept
         .into_iter()
         .skip(offset as usize)
         .take(limit as usize)
-        .map(|r| run_json(r, false))
-        .collect();
-    Ok(Json(
-        json!({ "items": items, "total": total, "limit": limit, "offset": offset }),
-    ))
+        .map(|r| run_view(r, false))
+        .collect::<ApiResult<Vec<_>>>()?;
+    Ok(Json(RunPage {
+        items,
+        total,
+        limit,
+        offset,
+    }))
 }
 
+/// One run with its full spec, `run.json` and fit.
+#[utoipa::path(get, path = "/runs/{id}", tag = "submit", security(("bearer" = [])),
+    params(("id" = i64, Path, description = "Run id")),
+    responses((status = 200, description = "The run", body = RunView), ReadErrors))]
 #[tracing::instrument(skip(st))]
-async fn get_run(State(st): State<AppState>, ApiPath(id): ApiPath<i64>) -> ApiResult<Json<Value>> {
-    Ok(Json(run_json(&st.store.get_run(id).await?, true)))
+async fn get_run(
+    State(st): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<RunView>> {
+    Ok(Json(run_view(&st.store.get_run(id).await?, true)?))
 }
 
+/// A done run's force–depth curve: JSON, or the curve CSV with `Accept: text/csv`.
+#[utoipa::path(get, path = "/runs/{id}/curve", tag = "submit", security(("bearer" = [])),
+    params(("id" = i64, Path, description = "Run id")),
+    responses((status = 200, description = "The curve (m, N)",
+        content((CurveView = "application/json"), (String = "text/csv"))), ReadErrors))]
 #[tracing::instrument(skip(st, headers))]
 async fn get_curve(
     State(st): State<AppState>,
@@ -815,17 +928,14 @@ async fn get_curve(
         return Ok(text("text/csv", csv));
     }
     let curve = Curve::from_csv(&csv).map_err(|e| ApiError::Internal(e.to_string()))?;
-    Ok(Json(json!({ "run_id": id, "samples": curve.samples })).into_response())
+    Ok(Json(CurveView {
+        run_id: id,
+        samples: curve.samples,
+    })
+    .into_response())
 }
 
 // ------------------------------------------------------------------------ tables
-
-#[derive(Debug, Deserialize)]
-struct TableQuery {
-    sweep: i64,
-    field: Option<String>,
-    format: Option<String>,
-}
 
 /// The sweep's done runs as the tables see them.
 async fn summaries(st: &AppState, sweep: i64) -> ApiResult<Vec<RunSummary>> {
@@ -844,118 +954,112 @@ async fn summaries(st: &AppState, sweep: i64) -> ApiResult<Vec<RunSummary>> {
     Ok(out)
 }
 
-fn table_format(q: &TableQuery, headers: &HeaderMap) -> ApiResult<&'static str> {
-    match q.format.as_deref() {
-        Some("json") => Ok("json"),
-        Some("md") => Ok("md"),
-        Some("csv") => Ok("csv"),
-        Some(_) => Err(bad("format", "must be one of json, md, csv")),
-        None if wants_csv(headers) => Ok("csv"),
-        None => Ok("json"),
+fn table_format(format: Option<TableFormat>, headers: &HeaderMap) -> TableFormat {
+    match format {
+        Some(f) => f,
+        None if wants_csv(headers) => TableFormat::Csv,
+        None => TableFormat::Json,
     }
 }
 
+fn render<T: serde::Serialize>(
+    format: TableFormat,
+    md: impl FnOnce() -> String,
+    csv: impl FnOnce() -> String,
+    json: &T,
+) -> ApiResult<Response> {
+    Ok(match format {
+        TableFormat::Md => text("text/markdown", md()),
+        TableFormat::Csv => text("text/csv", csv()),
+        TableFormat::Json => Json(json).into_response(),
+    })
+}
+
+/// K(μ) with Eq. 10 fitted on both branches (README "Fitting curves").
+#[utoipa::path(get, path = "/tables/k-mu", tag = "submit", security(("bearer" = [])), params(KMuQuery),
+    responses((status = 200, description = "The table",
+        content((Object = "application/json"), (String = "text/markdown"), (String = "text/csv"))), ReadErrors))]
 #[tracing::instrument(skip(st, headers))]
 async fn table_k_mu(
     State(st): State<AppState>,
     headers: HeaderMap,
-    ApiQuery(q): ApiQuery<TableQuery>,
+    ApiQuery(q): ApiQuery<KMuQuery>,
 ) -> ApiResult<Response> {
-    let format = table_format(&q, &headers)?;
+    let format = table_format(q.format, &headers);
     let runs = summaries(&st, q.sweep).await?;
     let table = k_mu_table(&runs);
-    Ok(match format {
-        "md" => text("text/markdown", table.to_markdown()),
-        "csv" => text("text/csv", table.to_csv()),
-        _ => text(
-            "application/json",
-            table
-                .to_json()
-                .map_err(|e| ApiError::Internal(e.to_string()))?,
-        ),
-    })
+    render(format, || table.to_markdown(), || table.to_csv(), &table)
 }
 
+/// K and h0 against any swept field.
+#[utoipa::path(get, path = "/tables/field", tag = "submit", security(("bearer" = [])), params(FieldQuery),
+    responses((status = 200, description = "The table",
+        content((Object = "application/json"), (String = "text/markdown"), (String = "text/csv"))), ReadErrors))]
 #[tracing::instrument(skip(st, headers))]
 async fn table_field(
     State(st): State<AppState>,
     headers: HeaderMap,
-    ApiQuery(q): ApiQuery<TableQuery>,
+    ApiQuery(q): ApiQuery<FieldQuery>,
 ) -> ApiResult<Response> {
-    let format = table_format(&q, &headers)?;
-    let field = q
-        .field
-        .clone()
-        .ok_or_else(|| bad("field", "is required (a dotted spec field)"))?;
+    let format = table_format(q.format, &headers);
     let runs = summaries(&st, q.sweep).await?;
-    let table = field_table(&runs, &field);
-    Ok(match format {
-        "md" => text("text/markdown", table.to_markdown()),
-        "csv" => text("text/csv", table.to_csv()),
-        _ => text(
-            "application/json",
-            table
-                .to_json()
-                .map_err(|e| ApiError::Internal(e.to_string()))?,
-        ),
-    })
+    let table = field_table(&runs, &q.field);
+    render(format, || table.to_markdown(), || table.to_csv(), &table)
 }
 
 // ------------------------------------------------------------------------ workers
 
+/// Workers, most recently seen first, with the runs they hold.
+#[utoipa::path(get, path = "/workers", tag = "submit", security(("bearer" = [])),
+    responses((status = 200, description = "The workers", body = WorkerList), ReadErrors))]
 #[tracing::instrument(skip_all)]
-async fn list_workers(State(st): State<AppState>) -> ApiResult<Json<Value>> {
+async fn list_workers(State(st): State<AppState>) -> ApiResult<Json<WorkerList>> {
     let rows = st.store.list_workers().await?;
     let now = now_ms();
-    let items: Vec<Value> = rows
+    let items: Vec<WorkerView> = rows
         .iter()
-        .map(|w| {
-            json!({
-                "id": w.id,
-                "name": w.name,
-                "slots": w.slots,
-                "threads": w.threads,
-                "first_seen": w.first_seen,
-                "last_seen": w.last_seen,
-                "seen_s_ago": (now - w.last_seen) as f64 / 1e3,
-                "running": w.running.as_deref().map(|s| {
-                    s.split(',').filter_map(|x| x.parse::<i64>().ok()).collect::<Vec<_>>()
-                }).unwrap_or_default(),
-            })
+        .map(|w| WorkerView {
+            id: w.id,
+            name: w.name.clone(),
+            slots: w.slots,
+            threads: w.threads,
+            first_seen: w.first_seen,
+            last_seen: w.last_seen,
+            seen_s_ago: (now - w.last_seen) as f64 / 1e3,
+            running: w
+                .running
+                .as_deref()
+                .map(|s| s.split(',').filter_map(|x| x.parse::<i64>().ok()).collect())
+                .unwrap_or_default(),
         })
         .collect();
-    Ok(Json(json!({ "items": items, "total": items.len() })))
+    Ok(Json(WorkerList {
+        total: items.len() as i64,
+        items,
+    }))
 }
 
 // ------------------------------------------------------------------------ leases
 
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ClaimBody {
-    worker: String,
-    #[serde(default = "one")]
-    slots: i64,
-    #[serde(default = "one")]
-    threads: i64,
-}
-
-fn one() -> i64 {
-    1
-}
-
-/// Longest worker name, bytes (names are logged and listed).
+/// Longest worker name, characters (names are logged and listed).
 const MAX_WORKER_NAME: usize = 128;
 
+/// Lease the oldest queued run (204 when there is none). Expired leases are reaped first:
+/// each counts as a failed attempt.
+#[utoipa::path(post, path = "/leases", tag = "work", security(("bearer" = [])),
+    request_body = ClaimRequest,
+    responses((status = 200, description = "A lease on a run", body = Lease),
+        (status = 204, description = "Nothing is queued"), InputErrors))]
 #[tracing::instrument(skip_all)]
 async fn claim(State(st): State<AppState>, body: Body) -> ApiResult<Response> {
-    let b: ClaimBody = read_json(body, st.cfg.max_body_bytes).await?;
+    let b: ClaimRequest = read_json(body, st.cfg.max_body_bytes).await?;
     if b.worker.trim().is_empty() {
-        return Err(bad("worker", "must not be empty"));
+        return Err(bad("worker", "must not be empty or blank"));
     }
-    if b.worker.len() > MAX_WORKER_NAME || b.worker.chars().any(char::is_control) {
+    if b.worker.chars().count() > MAX_WORKER_NAME || b.worker.chars().any(char::is_control) {
         return Err(bad(
             "worker",
-            format!("at most {MAX_WORKER_NAME} bytes, no control characters"),
+            format!("at most {MAX_WORKER_NAME} characters, no control characters"),
         ));
     }
     if !(1..=1024).contains(&b.slots) {
@@ -970,49 +1074,63 @@ async fn claim(State(st): State<AppState>, body: Body) -> ApiResult<Response> {
         .store
         .claim(worker_id, st.cfg.lease_ms, st.cfg.max_attempts)
         .await?;
-    if let Ok(mut h) = st.claims.lock() {
-        h.observe(t0.elapsed().as_secs_f64());
-    }
+    st.metrics.claim_seconds.observe(t0.elapsed().as_secs_f64());
     let Some(c) = claim else {
         return Ok(StatusCode::NO_CONTENT.into_response());
     };
     tracing::info!(run = c.run_id, worker = %b.worker, attempt = c.attempt, resume = c.has_checkpoint, "lease granted");
-    let spec: Value = serde_json::from_str(&c.spec_json).map_err(StoreError::from)?;
-    Ok(Json(json!({
-        "lease": c.lease,
-        "run_id": c.run_id,
-        "sweep_id": c.sweep_id,
-        "spec": spec,
-        "expires_at": c.expires_at,
-        "lease_ms": st.cfg.lease_ms,
-        "attempt": c.attempt,
-        "has_checkpoint": c.has_checkpoint,
-    }))
+    let spec: RawRunSpec = serde_json::from_str(&c.spec_json).map_err(StoreError::from)?;
+    Ok(Json(Lease {
+        lease: c.lease,
+        run_id: c.run_id,
+        sweep_id: c.sweep_id,
+        spec,
+        expires_at: c.expires_at,
+        lease_ms: st.cfg.lease_ms,
+        attempt: c.attempt,
+        has_checkpoint: c.has_checkpoint,
+    })
     .into_response())
 }
 
+/// Report progress and extend the lease; the answer says whether to go on.
+#[utoipa::path(post, path = "/leases/{lease}/heartbeat", tag = "work", security(("bearer" = [])),
+    params(("lease" = String, Path, description = "Lease token")), request_body = Progress,
+    responses((status = 200, description = "Continue, or cancel", body = HeartbeatReply), LeaseErrors))]
 #[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn heartbeat(
     State(st): State<AppState>,
     ApiPath(lease): ApiPath<String>,
     body: Body,
-) -> ApiResult<Json<Value>> {
-    let p: HeartbeatProgress = read_json(body, st.cfg.max_body_bytes).await?;
+) -> ApiResult<Json<HeartbeatReply>> {
+    let p: Progress = read_json(body, st.cfg.max_body_bytes).await?;
     p.check().map_err(|(field, rule)| bad(field, rule))?;
-    match st.store.heartbeat(&lease, &p, st.cfg.lease_ms).await? {
-        HeartbeatAnswer::Continue { expires_at } => Ok(Json(
-            json!({ "action": "continue", "expires_at": expires_at }),
-        )),
-        HeartbeatAnswer::Cancel => Ok(Json(json!({ "action": "cancel" }))),
-    }
+    Ok(Json(
+        match st.store.heartbeat(&lease, &p, st.cfg.lease_ms).await? {
+            HeartbeatAnswer::Continue { expires_at } => HeartbeatReply {
+                action: HeartbeatAction::Continue,
+                expires_at: Some(expires_at),
+            },
+            HeartbeatAnswer::Cancel => HeartbeatReply {
+                action: HeartbeatAction::Cancel,
+                expires_at: None,
+            },
+        },
+    ))
 }
 
-#[derive(Debug, Deserialize)]
-struct CheckpointQuery {
-    #[serde(default)]
-    steps_done: i64,
-}
+/// A checkpoint upload (bytes of `demsweep run --checkpoint`).
+#[derive(ToSchema)]
+#[schema(value_type = String, format = Binary)]
+#[allow(dead_code)] // a schema only: the body is streamed, never held as this type
+struct CheckpointBytes(Vec<u8>);
 
+/// Store the run's checkpoint (replacing the last one), streamed below
+/// `--max-checkpoint-bytes`.
+#[utoipa::path(put, path = "/leases/{lease}/checkpoint", tag = "work", security(("bearer" = [])),
+    params(("lease" = String, Path, description = "Lease token"), CheckpointQuery),
+    request_body(content = CheckpointBytes, content_type = "application/octet-stream"),
+    responses((status = 204, description = "Stored"), LeaseErrors))]
 #[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn put_checkpoint(
     State(st): State<AppState>,
@@ -1020,46 +1138,113 @@ async fn put_checkpoint(
     ApiQuery(q): ApiQuery<CheckpointQuery>,
     body: Body,
 ) -> ApiResult<StatusCode> {
-    let bytes = read_body(body, st.cfg.max_checkpoint_bytes).await?;
-    st.store
-        .put_checkpoint(&lease, &bytes, q.steps_done)
-        .await?;
+    if q.steps_done < 0 {
+        return Err(bad("steps_done", "must be >= 0"));
+    }
+    let upload = st.store.begin_checkpoint(&lease).await?;
+    let stored = stream_checkpoint(&st, upload, body).await;
+    let stored = match stored {
+        Ok(bytes) => st
+            .store
+            .finish_checkpoint(&lease, upload, q.steps_done, bytes)
+            .await
+            .map_err(ApiError::from),
+        Err(e) => Err(e),
+    };
+    if stored.is_err() {
+        // the chunks written so far belong to no checkpoint: drop them
+        if let Err(e) = st.store.abort_checkpoint(upload).await {
+            tracing::warn!(error = %e, "cannot drop a broken checkpoint upload");
+        }
+    }
+    stored?;
     Ok(StatusCode::NO_CONTENT)
 }
 
+/// Bytes of one stored checkpoint chunk: what an upload holds in memory at most.
+const CHECKPOINT_CHUNK_BYTES: usize = 4 << 20;
+
+/// Writes the body into the upload's chunks as it arrives; returns its length, bytes.
+async fn stream_checkpoint(st: &AppState, upload: i64, body: Body) -> ApiResult<i64> {
+    let limit = st.cfg.max_checkpoint_bytes;
+    let mut stream = body.into_data_stream();
+    let mut buf: Vec<u8> = Vec::with_capacity(CHECKPOINT_CHUNK_BYTES);
+    let (mut seq, mut total) = (0i64, 0usize);
+    while let Some(frame) = stream.next().await {
+        let frame = frame.map_err(|e| bad("body", format!("the upload broke off: {e}")))?;
+        total += frame.len();
+        if total > limit {
+            return Err(ApiError::TooLarge { limit });
+        }
+        let mut rest: &[u8] = &frame;
+        while !rest.is_empty() {
+            let take = rest.len().min(CHECKPOINT_CHUNK_BYTES - buf.len());
+            buf.extend_from_slice(&rest[..take]);
+            rest = &rest[take..];
+            if buf.len() == CHECKPOINT_CHUNK_BYTES {
+                st.store.append_checkpoint_chunk(upload, seq, &buf).await?;
+                seq += 1;
+                buf.clear();
+            }
+        }
+    }
+    if !buf.is_empty() || seq == 0 {
+        st.store.append_checkpoint_chunk(upload, seq, &buf).await?;
+    }
+    Ok(total as i64)
+}
+
+/// The run's last checkpoint, to resume from.
+#[utoipa::path(get, path = "/leases/{lease}/checkpoint", tag = "work", security(("bearer" = [])),
+    params(("lease" = String, Path, description = "Lease token")),
+    responses((status = 200, description = "The checkpoint", body = CheckpointBytes, content_type = "application/octet-stream"), LeaseErrors))]
 #[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn get_checkpoint(
     State(st): State<AppState>,
     ApiPath(lease): ApiPath<String>,
 ) -> ApiResult<Response> {
-    let data = st
+    let stored = st
         .store
-        .get_checkpoint(&lease)
+        .checkpoint_of(&lease)
         .await?
         .ok_or_else(|| ApiError::NotFound("no checkpoint for this run".into()))?;
-    Ok(([(header::CONTENT_TYPE, "application/octet-stream")], data).into_response())
+    let body = match stored {
+        StoredCheckpoint::Whole(data) => Body::from(data),
+        // chunk by chunk out of the database, never the whole checkpoint in memory
+        StoredCheckpoint::Chunks { upload, chunks } => {
+            let store = st.store.clone();
+            Body::from_stream(futures_util::stream::unfold(0i64, move |seq| {
+                let store = store.clone();
+                async move {
+                    if seq >= chunks {
+                        return None;
+                    }
+                    match store.checkpoint_chunk(upload, seq).await {
+                        Ok(data) => Some((Ok(axum::body::Bytes::from(data)), seq + 1)),
+                        Err(e) => Some((Err(e), chunks)),
+                    }
+                }
+            }))
+        }
+    };
+    Ok(([(header::CONTENT_TYPE, "application/octet-stream")], body).into_response())
 }
 
-/// A finished run as a worker sends it.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CompleteBody {
-    /// The curve CSV of "Outputs of a run".
-    pub curve_csv: String,
-    /// `run.json`.
-    pub record: RunRecord,
-}
-
+/// Deliver a finished run: its curve and `run.json`. The curve must be a whole run of the
+/// spec and the record plausible: a result answers every later run of the same spec.
+#[utoipa::path(post, path = "/leases/{lease}/complete", tag = "work", security(("bearer" = [])),
+    params(("lease" = String, Path, description = "Lease token")), request_body = CompleteRequest,
+    responses((status = 200, description = "Stored and fitted", body = CompleteReply), LeaseErrors))]
 #[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn complete(
     State(st): State<AppState>,
     ApiPath(lease): ApiPath<String>,
     body: Body,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<CompleteReply>> {
     let bytes = read_body(body, st.cfg.max_body_bytes).await?;
     // A stale lease is refused whatever it sends, before any time goes into the fit.
     let (run_id, spec_json) = st.store.lease_run(&lease).await?;
-    let b: CompleteBody = parse_json(&bytes)?;
+    let b: CompleteRequest = parse_json(&bytes)?;
     let curve = Curve::from_csv(&b.curve_csv).map_err(|e| bad("curve_csv", e.to_string()))?;
     let spec = RunSpec::from_json(&spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
     // A result answers every later run of the same spec: refuse one that is not a whole run.
@@ -1101,36 +1286,41 @@ async fn complete(
         .complete(&lease, &metrics, &fit, &b.curve_csv)
         .await?;
     tracing::info!(run = run_id, result = result_id, "run done");
-    Ok(Json(
-        json!({ "run_id": run_id, "result_id": result_id, "state": "done" }),
-    ))
+    Ok(Json(CompleteReply {
+        run_id,
+        result_id,
+        state: RunState::Done,
+    }))
 }
 
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct FailBody {
-    error: String,
-}
-
+/// Report a failed attempt: the run is queued again, or failed after `--max-attempts`.
+#[utoipa::path(post, path = "/leases/{lease}/fail", tag = "work", security(("bearer" = [])),
+    params(("lease" = String, Path, description = "Lease token")), request_body = FailRequest,
+    responses((status = 200, description = "The run's state now", body = RunStateReply), LeaseErrors))]
 #[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn fail(
     State(st): State<AppState>,
     ApiPath(lease): ApiPath<String>,
     body: Body,
-) -> ApiResult<Json<Value>> {
-    let b: FailBody = read_json(body, st.cfg.max_body_bytes).await?;
+) -> ApiResult<Json<RunStateReply>> {
+    let b: FailRequest = read_json(body, st.cfg.max_body_bytes).await?;
     let state = st.store.fail(&lease, &b.error, st.cfg.max_attempts).await?;
     tracing::warn!(error = %b.error, %state, "run attempt failed");
-    Ok(Json(json!({ "state": state })))
+    Ok(Json(RunStateReply { state }))
 }
 
+/// Give the lease back (a worker shutting down): queued again with its checkpoint, no
+/// failure counted. A body, if sent, is read and ignored.
+#[utoipa::path(post, path = "/leases/{lease}/release", tag = "work", security(("bearer" = [])),
+    params(("lease" = String, Path, description = "Lease token")),
+    responses((status = 200, description = "The run's state now", body = RunStateReply), LeaseErrors))]
 #[tracing::instrument(skip_all)] // never the lease token: it is a bearer secret
 async fn release(
     State(st): State<AppState>,
     ApiPath(lease): ApiPath<String>,
     body: Body,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<RunStateReply>> {
     read_body(body, st.cfg.max_body_bytes).await?;
     let state = st.store.release(&lease).await?;
-    Ok(Json(json!({ "state": state })))
+    Ok(Json(RunStateReply { state }))
 }

@@ -1,74 +1,118 @@
-//! The OpenAPI 3.1 document served at `/api/v1/openapi.json`, written out by hand: the API
-//! is small, and a hand-kept document avoids a derive macro on every handler.
+//! The OpenAPI 3.1 document served at `/api/v1/openapi.json`. Its paths are generated from
+//! the handlers' `#[utoipa::path]` attributes as the router registers them
+//! ([`super::router`]), its schemas from the types of [`crate::protocol`]; this file holds
+//! what no handler says: the title, the bearer scheme, and the error answers the handlers
+//! share.
 
-use serde_json::{json, Value};
+use crate::protocol::ErrorBody;
+use std::collections::BTreeMap;
+use utoipa::openapi::response::{Response, ResponseBuilder};
+use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+use utoipa::openapi::{
+    ComponentsBuilder, ContentBuilder, InfoBuilder, OpenApi, OpenApiBuilder, Ref, RefOr,
+};
+use utoipa::{IntoResponses, PartialSchema, ToSchema};
 
-fn op(summary: &str, role: &str) -> Value {
-    json!({
-        "summary": summary,
-        "security": [{ "bearer": [] }],
-        "x-role": role,
-        "responses": {
-            "200": { "description": "OK" },
-            "401": { "description": "no or unknown token", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Error" } } } },
-            "403": { "description": "wrong role" },
-            "404": { "description": "not found" },
-            "409": { "description": "the lease is not current" },
-            "422": { "description": "invalid input: `field` and `rule` name what is wrong" }
-        }
-    })
+/// The document before the routes add their paths.
+pub fn base() -> OpenApi {
+    let mut components = ComponentsBuilder::new()
+        .security_scheme(
+            "bearer",
+            SecurityScheme::Http(HttpBuilder::new().scheme(HttpAuthScheme::Bearer).build()),
+        )
+        .build();
+    components
+        .schemas
+        .insert(ErrorBody::name().into_owned(), ErrorBody::schema());
+    OpenApiBuilder::new()
+        .info(
+            InfoBuilder::new()
+                .title("demsweep")
+                .version(env!("CARGO_PKG_VERSION"))
+                .description(Some(
+                    "Parameter sweeps of quasistatic granular penetration: submit sweeps, read \
+                     runs, curves and K(mu) tables (bearer token of role submit), lease and run \
+                     them (role work). Every error is an ErrorBody; input errors name the field \
+                     and the rule. Times are Unix ms, depths m, forces N. README \"The \
+                     service\" and docs/model.md hold the semantics.",
+                ))
+                .build(),
+        )
+        .components(Some(components))
+        .build()
 }
 
-fn id_param(name: &str) -> Value {
-    json!([{ "name": name, "in": "path", "required": true, "schema": { "type": "integer" } }])
+fn error(description: &str) -> RefOr<Response> {
+    ResponseBuilder::new()
+        .description(description)
+        .content(
+            "application/json",
+            ContentBuilder::new()
+                .schema(Some(Ref::from_schema_name(ErrorBody::name())))
+                .build(),
+        )
+        .build()
+        .into()
 }
 
-/// The document.
-pub fn document() -> Value {
-    let mut create = op(
-        "Create a sweep from a SweepSpec (201 with id and run count)",
-        "submit",
-    );
-    create["requestBody"] = json!({ "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/SweepSpec" } } } });
-    json!({
-        "openapi": "3.1.0",
-        "info": { "title": "demsweep", "version": env!("CARGO_PKG_VERSION"),
-                  "description": "Parameter sweeps of quasistatic granular penetration (README, section The service)." },
-        "components": {
-            "securitySchemes": { "bearer": { "type": "http", "scheme": "bearer" } },
-            "schemas": {
-                "Error": { "type": "object", "properties": {
-                    "error": { "type": "string" }, "field": { "type": "string" }, "rule": { "type": "string" } },
-                    "required": ["error"] },
-                "SweepSpec": { "type": "object", "additionalProperties": false, "required": ["name"], "properties": {
-                    "name": { "type": "string" },
-                    "base": { "type": "object", "description": "a partial run spec (docs/model.md)" },
-                    "grid": { "type": "object", "additionalProperties": { "type": "array" },
-                              "description": "dotted field path -> values; Cartesian product" },
-                    "recompute": { "type": "boolean", "default": false } } }
-            }
-        },
-        "paths": {
-            "/sweeps": {
-                "post": create,
-                "get": op("List sweeps, newest first (limit, offset)", "submit")
-            },
-            "/sweeps/{id}": { "parameters": id_param("id"), "get": op("A sweep: spec, counts by state, progress, ETA", "submit") },
-            "/sweeps/{id}/cancel": { "parameters": id_param("id"), "post": op("Cancel a sweep", "submit") },
-            "/runs": { "get": op("Runs of ?sweep=ID, filtered by state and by dotted spec fields (limit, offset)", "submit") },
-            "/runs/{id}": { "parameters": id_param("id"), "get": op("One run: spec, state, attempts, metrics, fit", "submit") },
-            "/runs/{id}/curve": { "parameters": id_param("id"), "get": op("The curve; Accept: text/csv gives curve.csv", "submit") },
-            "/tables/k-mu": { "get": op("K(mu) table of ?sweep=ID (format=json|md|csv, or Accept: text/csv)", "submit") },
-            "/tables/field": { "get": op("K against any swept ?field= of ?sweep=ID", "submit") },
-            "/workers": { "get": op("Workers, last seen, what they run", "submit") },
-            "/leases": { "post": op("Claim a run (204 when none is claimable)", "work") },
-            "/leases/{lease}/heartbeat": { "post": op("Progress; extends the lease; answers continue or cancel", "work") },
-            "/leases/{lease}/checkpoint": {
-                "put": op("Upload the run's checkpoint (octet-stream)", "work"),
-                "get": op("Download the run's last checkpoint", "work") },
-            "/leases/{lease}/complete": { "post": op("Finish: curve CSV and run record (409 when the lease is stale)", "work") },
-            "/leases/{lease}/fail": { "post": op("Report a failed attempt", "work") },
-            "/leases/{lease}/release": { "post": op("Give the lease back (shutdown)", "work") }
-        }
-    })
+fn errors(codes: &[(u16, &str)]) -> BTreeMap<String, RefOr<Response>> {
+    codes
+        .iter()
+        .map(|(code, d)| (code.to_string(), error(d)))
+        .collect()
+}
+
+const BAD_REQUEST: (u16, &str) = (400, "A path or query parameter does not parse");
+const UNAUTHORIZED: (u16, &str) = (
+    401,
+    "No bearer token, or one that is unknown, expired or revoked",
+);
+const FORBIDDEN: (u16, &str) = (403, "The token's role may not use this route");
+const NOT_FOUND: (u16, &str) = (404, "No such sweep, run, curve or checkpoint");
+const TOO_LARGE: (u16, &str) = (413, "The body is larger than the server's limit");
+const INVALID: (u16, &str) = (422, "The input breaks a rule: `field` and `rule` say which");
+
+/// The errors of a read (GET) route.
+pub struct ReadErrors;
+
+impl IntoResponses for ReadErrors {
+    fn responses() -> BTreeMap<String, RefOr<Response>> {
+        errors(&[BAD_REQUEST, UNAUTHORIZED, FORBIDDEN, NOT_FOUND, INVALID])
+    }
+}
+
+/// The errors of a route with a body.
+pub struct InputErrors;
+
+impl IntoResponses for InputErrors {
+    fn responses() -> BTreeMap<String, RefOr<Response>> {
+        errors(&[
+            BAD_REQUEST,
+            UNAUTHORIZED,
+            FORBIDDEN,
+            NOT_FOUND,
+            TOO_LARGE,
+            INVALID,
+        ])
+    }
+}
+
+/// The errors of a lease route: those of a body, and 409 for a lease that is not current.
+pub struct LeaseErrors;
+
+impl IntoResponses for LeaseErrors {
+    fn responses() -> BTreeMap<String, RefOr<Response>> {
+        errors(&[
+            BAD_REQUEST,
+            UNAUTHORIZED,
+            FORBIDDEN,
+            NOT_FOUND,
+            (
+                409,
+                "The lease is not the run's current one (it expired and was taken over, or ended)",
+            ),
+            TOO_LARGE,
+            INVALID,
+        ])
+    }
 }

@@ -6,6 +6,7 @@
 //! Times are Unix milliseconds; every write that must be atomic is one statement or one
 //! transaction.
 
+use crate::protocol::{Progress, RunState};
 use crate::sweep::{SweepRun, SweepSpec};
 use serde::Serialize;
 use sqlx::sqlite::{
@@ -31,6 +32,9 @@ pub enum StoreError {
     Json(#[from] serde_json::Error),
     #[error("no randomness: {0}")]
     Random(String),
+    /// A stored value no version of this program writes (a hand-edited database).
+    #[error("stored {what}: {value:?} is not valid")]
+    Corrupt { what: &'static str, value: String },
 }
 
 type Result<T> = std::result::Result<T, StoreError>;
@@ -65,6 +69,14 @@ impl Role {
     }
 }
 
+/// A run state as stored (the schema's CHECK allows only the five).
+pub fn parse_state(s: &str) -> Result<RunState> {
+    RunState::parse(s).ok_or_else(|| StoreError::Corrupt {
+        what: "run state",
+        value: s.to_string(),
+    })
+}
+
 /// Now, Unix ms.
 pub fn now_ms() -> i64 {
     std::time::SystemTime::now()
@@ -76,6 +88,25 @@ fn random_hex(bytes: usize) -> Result<String> {
     let mut buf = vec![0u8; bytes];
     getrandom::fill(&mut buf).map_err(|e| StoreError::Random(e.to_string()))?;
     Ok(buf.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Characters of a token kept in the clear as its hint ("ds_" and 4 hex digits).
+pub const TOKEN_HINT_CHARS: usize = 7;
+
+/// A token as `demsweep token list` shows it (the token itself is never stored).
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct TokenRow {
+    pub id: i64,
+    pub role: String,
+    pub label: Option<String>,
+    /// The token's first [`TOKEN_HINT_CHARS`] characters (None for tokens of old servers).
+    pub hint: Option<String>,
+    /// Unix ms.
+    pub created_at: i64,
+    /// Unix ms; None: never.
+    pub expires_at: Option<i64>,
+    /// Unix ms; None: not revoked.
+    pub revoked_at: Option<i64>,
 }
 
 /// A sweep's row.
@@ -90,7 +121,7 @@ pub struct SweepRow {
 }
 
 /// Runs of a sweep by state, and the fraction of work done.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct Counts {
     pub total: i64,
     pub queued: i64,
@@ -149,6 +180,15 @@ pub struct WorkerRow {
     pub running: Option<String>,
 }
 
+/// A run's stored checkpoint.
+#[derive(Debug, Clone)]
+pub enum StoredCheckpoint {
+    /// In `chunks` chunks of upload `upload` (seq 0..chunks).
+    Chunks { upload: i64, chunks: i64 },
+    /// One blob, as servers before chunked uploads stored it.
+    Whole(Vec<u8>),
+}
+
 /// A granted lease.
 #[derive(Debug, Clone, Serialize)]
 pub struct Claim {
@@ -159,49 +199,6 @@ pub struct Claim {
     pub expires_at: i64,
     pub attempt: i64,
     pub has_checkpoint: bool,
-}
-
-/// Progress a heartbeat carries.
-#[derive(Debug, Clone, Copy, Default, serde::Deserialize, Serialize)]
-pub struct HeartbeatProgress {
-    pub depth_m: Option<f64>,
-    pub target_depth_m: Option<f64>,
-    pub steps_done: Option<i64>,
-    pub steps_total: Option<i64>,
-    pub eta_s: Option<f64>,
-}
-
-impl HeartbeatProgress {
-    /// The rules of a progress report: the depth (m) finite, the target depth (m) and the
-    /// ETA (s) finite and >= 0, step counts >= 0 and done <= total. Err is (field, rule).
-    pub fn check(&self) -> std::result::Result<(), (&'static str, &'static str)> {
-        // the depth is negative while the intruder is still above the surface
-        if self.depth_m.is_some_and(|v| !v.is_finite()) {
-            return Err(("depth_m", "must be a finite number"));
-        }
-        for (field, v) in [
-            ("target_depth_m", self.target_depth_m),
-            ("eta_s", self.eta_s),
-        ] {
-            if v.is_some_and(|v| !(v.is_finite() && v >= 0.0)) {
-                return Err((field, "must be a finite number >= 0"));
-            }
-        }
-        for (field, v) in [
-            ("steps_done", self.steps_done),
-            ("steps_total", self.steps_total),
-        ] {
-            if v.is_some_and(|v| v < 0) {
-                return Err((field, "must be >= 0"));
-            }
-        }
-        if let (Some(done), Some(total)) = (self.steps_done, self.steps_total) {
-            if done > total {
-                return Err(("steps_done", "must not exceed steps_total"));
-            }
-        }
-        Ok(())
-    }
 }
 
 /// What a heartbeat tells the worker.
@@ -254,6 +251,13 @@ impl Store {
             .connect_with(opts)
             .await?;
         sqlx::migrate!("./migrations").run(&pool).await?;
+        // uploads that never finished (a server killed mid-upload)
+        sqlx::query(
+            "DELETE FROM checkpoint_uploads WHERE id NOT IN \
+             (SELECT upload_id FROM checkpoints WHERE upload_id IS NOT NULL)",
+        )
+        .execute(&pool)
+        .await?;
         Ok(Store { pool })
     }
 
@@ -263,28 +267,70 @@ impl Store {
 
     // ------------------------------------------------------------------ tokens
 
-    /// Creates a token of `role`; returns it in the clear (only its hash is stored).
-    pub async fn create_token(&self, role: Role) -> Result<String> {
+    /// Creates a token of `role`, valid until `expires_at` (Unix ms; None: until revoked);
+    /// returns its id and the token in the clear (only its hash is stored).
+    pub async fn create_token(
+        &self,
+        role: Role,
+        label: Option<&str>,
+        expires_at: Option<i64>,
+    ) -> Result<(i64, String)> {
         let token = format!("ds_{}", random_hex(24)?);
-        sqlx::query("INSERT INTO tokens (hash, role, created_at) VALUES (?, ?, ?)")
-            .bind(crate::spec::sha256_hex(token.as_bytes()))
-            .bind(role.as_str())
-            .bind(now_ms())
-            .execute(&self.pool)
-            .await?;
-        Ok(token)
+        let id: i64 = sqlx::query(
+            "INSERT INTO tokens (hash, role, created_at, label, hint, expires_at) \
+             VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(crate::spec::sha256_hex(token.as_bytes()))
+        .bind(role.as_str())
+        .bind(now_ms())
+        .bind(label)
+        .bind(&token[..TOKEN_HINT_CHARS])
+        .bind(expires_at)
+        .fetch_one(&self.pool)
+        .await?
+        .try_get(0)?;
+        Ok((id, token))
     }
 
-    /// The role of a presented token, if it is one of ours.
+    /// The role of a presented token, if it is one of ours and neither expired nor revoked.
     pub async fn token_role(&self, token: &str) -> Result<Option<Role>> {
-        let row = sqlx::query("SELECT role FROM tokens WHERE hash = ?")
-            .bind(crate::spec::sha256_hex(token.as_bytes()))
-            .fetch_optional(&self.pool)
-            .await?;
+        let row = sqlx::query(
+            "SELECT role FROM tokens WHERE hash = ? AND revoked_at IS NULL \
+             AND (expires_at IS NULL OR expires_at > ?)",
+        )
+        .bind(crate::spec::sha256_hex(token.as_bytes()))
+        .bind(now_ms())
+        .fetch_optional(&self.pool)
+        .await?;
         match row {
             Some(r) => Ok(Role::parse(r.try_get::<String, _>(0)?.as_str())),
             None => Ok(None),
         }
+    }
+
+    /// Every token ever created, oldest first (never the tokens themselves).
+    pub async fn list_tokens(&self) -> Result<Vec<TokenRow>> {
+        Ok(sqlx::query_as::<_, TokenRow>(
+            "SELECT id, role, label, hint, created_at, expires_at, revoked_at FROM tokens \
+             ORDER BY id",
+        )
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// Revokes a token: it is refused from its next request on. Revoking twice keeps the
+    /// first time.
+    pub async fn revoke_token(&self, id: i64) -> Result<()> {
+        let n = sqlx::query("UPDATE tokens SET revoked_at = coalesce(revoked_at, ?) WHERE id = ?")
+            .bind(now_ms())
+            .bind(id)
+            .execute(&self.pool)
+            .await?
+            .rows_affected();
+        if n == 0 {
+            return Err(StoreError::NotFound { what: "token", id });
+        }
+        Ok(())
     }
 
     // ------------------------------------------------------------------ sweeps
@@ -379,31 +425,52 @@ impl Store {
     }
 
     pub async fn sweep_counts(&self, id: i64) -> Result<Counts> {
-        let rows = sqlx::query(
-            "SELECT state, count(*), coalesce(sum(CASE WHEN state = 'leased' AND steps_total > 0 \
-             THEN min(1.0, CAST(steps_done AS REAL) / steps_total) ELSE 0.0 END), 0.0) \
-             FROM runs WHERE sweep_id = ? GROUP BY state",
-        )
-        .bind(id)
-        .fetch_all(&self.pool)
-        .await?;
-        let mut c = Counts::default();
+        Ok(self
+            .sweeps_counts(&[id])
+            .await?
+            .pop()
+            .map(|(_, c)| c)
+            .unwrap_or_default())
+    }
+
+    /// The counts of several sweeps in one query, in the order of `ids` (zeros for a sweep
+    /// without runs).
+    pub async fn sweeps_counts(&self, ids: &[i64]) -> Result<Vec<(i64, Counts)>> {
+        if ids.is_empty() {
+            return Ok(Vec::new());
+        }
+        let marks = vec!["?"; ids.len()].join(", ");
+        let sql = format!(
+            "SELECT sweep_id, state, count(*), coalesce(sum(CASE WHEN state = 'leased' AND \
+             steps_total > 0 THEN min(1.0, CAST(steps_done AS REAL) / steps_total) ELSE 0.0 END), \
+             0.0) FROM runs WHERE sweep_id IN ({marks}) GROUP BY sweep_id, state"
+        );
+        let mut q = sqlx::query(&sql);
+        for id in ids {
+            q = q.bind(id);
+        }
+        let rows = q.fetch_all(&self.pool).await?;
+        let mut out: Vec<(i64, Counts)> = ids.iter().map(|&id| (id, Counts::default())).collect();
         for r in rows {
-            let state: String = r.try_get(0)?;
-            let n: i64 = r.try_get(1)?;
+            let sweep: i64 = r.try_get(0)?;
+            let state: String = r.try_get(1)?;
+            let n: i64 = r.try_get(2)?;
+            let Some((_, c)) = out.iter_mut().find(|(id, _)| *id == sweep) else {
+                continue;
+            };
             c.total += n;
-            match state.as_str() {
-                "queued" => c.queued = n,
-                "leased" => {
+            match parse_state(&state)? {
+                RunState::Queued => c.queued = n,
+                RunState::Leased => {
                     c.leased = n;
-                    c.leased_fraction = r.try_get(2)?;
+                    c.leased_fraction = r.try_get(3)?;
                 }
-                "done" => c.done = n,
-                "failed" => c.failed = n,
-                _ => c.cancelled = n,
+                RunState::Done => c.done = n,
+                RunState::Failed => c.failed = n,
+                RunState::Cancelled => c.cancelled = n,
             }
         }
-        Ok(c)
+        Ok(out)
     }
 
     /// Cancels a sweep: its queued runs (and leased runs whose lease already expired) are
@@ -651,7 +718,7 @@ impl Store {
     pub async fn heartbeat(
         &self,
         lease: &str,
-        p: &HeartbeatProgress,
+        p: &Progress,
         lease_ms: i64,
     ) -> Result<HeartbeatAnswer> {
         let now = now_ms();
@@ -706,38 +773,113 @@ impl Store {
         Ok(answer)
     }
 
-    /// Stores the run's latest checkpoint (replacing the previous one).
-    pub async fn put_checkpoint(&self, lease: &str, data: &[u8], steps_done: i64) -> Result<()> {
-        let n = sqlx::query(
-            "INSERT INTO checkpoints (run_id, data, steps_done, created_at) \
-             SELECT id, ?, ?, ? FROM runs WHERE lease_token = ? AND state = 'leased' \
-             ON CONFLICT (run_id) DO UPDATE SET data = excluded.data, \
-             steps_done = excluded.steps_done, created_at = excluded.created_at",
+    /// Starts a checkpoint upload for the run under a current lease; its chunks follow with
+    /// [`Store::append_checkpoint_chunk`], and [`Store::finish_checkpoint`] makes it the run's
+    /// checkpoint. Returns the upload's id.
+    pub async fn begin_checkpoint(&self, lease: &str) -> Result<i64> {
+        let (run_id, _) = self.lease_run(lease).await?;
+        Ok(sqlx::query(
+            "INSERT INTO checkpoint_uploads (run_id, created_at) VALUES (?, ?) RETURNING id",
         )
-        .bind(data)
-        .bind(steps_done)
+        .bind(run_id)
         .bind(now_ms())
-        .bind(lease)
-        .execute(&self.pool)
+        .fetch_one(&self.pool)
         .await?
-        .rows_affected();
-        if n == 0 {
-            return Err(StoreError::LeaseNotCurrent);
-        }
+        .try_get(0)?)
+    }
+
+    /// Appends chunk `seq` (0, 1, ...) to an upload.
+    pub async fn append_checkpoint_chunk(&self, upload: i64, seq: i64, data: &[u8]) -> Result<()> {
+        sqlx::query("INSERT INTO checkpoint_chunks (upload_id, seq, data) VALUES (?, ?, ?)")
+            .bind(upload)
+            .bind(seq)
+            .bind(data)
+            .execute(&self.pool)
+            .await?;
         Ok(())
     }
 
-    /// The checkpoint of the run under a current lease, if one was uploaded.
-    pub async fn get_checkpoint(&self, lease: &str) -> Result<Option<Vec<u8>>> {
-        self.lease_run(lease).await?;
-        let row = sqlx::query(
-            "SELECT c.data FROM checkpoints c JOIN runs r ON r.id = c.run_id \
-             WHERE r.lease_token = ? AND r.state = 'leased'",
+    /// Makes a finished upload the run's checkpoint, replacing (and deleting) the previous
+    /// one, if the lease is still current.
+    pub async fn finish_checkpoint(
+        &self,
+        lease: &str,
+        upload: i64,
+        steps_done: i64,
+        bytes: i64,
+    ) -> Result<()> {
+        let mut tx = self.pool.begin().await?;
+        let run_id: i64 = sqlx::query(
+            "SELECT r.id FROM runs r JOIN checkpoint_uploads u ON u.run_id = r.id \
+             WHERE r.lease_token = ? AND r.state = 'leased' AND u.id = ?",
         )
         .bind(lease)
-        .fetch_optional(&self.pool)
+        .bind(upload)
+        .fetch_optional(&mut *tx)
+        .await?
+        .ok_or(StoreError::LeaseNotCurrent)?
+        .try_get(0)?;
+        delete_checkpoint(&mut tx, run_id).await?;
+        sqlx::query(
+            "INSERT INTO checkpoints (run_id, data, steps_done, created_at, upload_id, bytes) \
+             VALUES (?, x'', ?, ?, ?, ?)",
+        )
+        .bind(run_id)
+        .bind(steps_done)
+        .bind(now_ms())
+        .bind(upload)
+        .bind(bytes)
+        .execute(&mut *tx)
         .await?;
-        Ok(row.map(|r| r.try_get(0)).transpose()?)
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Drops an upload that will not finish (the body broke off or was too large).
+    pub async fn abort_checkpoint(&self, upload: i64) -> Result<()> {
+        sqlx::query("DELETE FROM checkpoint_uploads WHERE id = ?")
+            .bind(upload)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    /// Where the checkpoint of the run under a current lease is, if one was uploaded.
+    pub async fn checkpoint_of(&self, lease: &str) -> Result<Option<StoredCheckpoint>> {
+        let (run_id, _) = self.lease_run(lease).await?;
+        let Some(row) = sqlx::query(
+            "SELECT c.upload_id, (SELECT count(*) FROM checkpoint_chunks k \
+             WHERE k.upload_id = c.upload_id), CASE WHEN c.upload_id IS NULL THEN c.data END \
+             FROM checkpoints c WHERE c.run_id = ?",
+        )
+        .bind(run_id)
+        .fetch_optional(&self.pool)
+        .await?
+        else {
+            return Ok(None);
+        };
+        Ok(Some(match row.try_get::<Option<i64>, _>(0)? {
+            Some(upload) => StoredCheckpoint::Chunks {
+                upload,
+                chunks: row.try_get(1)?,
+            },
+            None => StoredCheckpoint::Whole(row.try_get(2)?),
+        }))
+    }
+
+    /// One chunk of an upload.
+    pub async fn checkpoint_chunk(&self, upload: i64, seq: i64) -> Result<Vec<u8>> {
+        sqlx::query("SELECT data FROM checkpoint_chunks WHERE upload_id = ? AND seq = ?")
+            .bind(upload)
+            .bind(seq)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or(StoreError::NotFound {
+                what: "checkpoint chunk",
+                id: seq,
+            })?
+            .try_get(0)
+            .map_err(StoreError::from)
     }
 
     /// Stores the result of the run under `lease`, marks the run done, and answers every
@@ -798,10 +940,7 @@ impl Store {
         .bind(&solver)
         .execute(&mut *tx)
         .await?;
-        sqlx::query("DELETE FROM checkpoints WHERE run_id = ?")
-            .bind(run_id)
-            .execute(&mut *tx)
-            .await?;
+        delete_checkpoint(&mut tx, run_id).await?;
         end_lease(&mut tx, lease, "done", now).await?;
         tx.commit().await?;
         Ok(result_id)
@@ -810,7 +949,7 @@ impl Store {
     /// Records a failed attempt: the run is queued again, or failed with this error once it
     /// has failed `max_attempts` times (expired leases count), or cancelled when its sweep
     /// was. Returns the run's new state.
-    pub async fn fail(&self, lease: &str, error: &str, max_attempts: i64) -> Result<String> {
+    pub async fn fail(&self, lease: &str, error: &str, max_attempts: i64) -> Result<RunState> {
         let now = now_ms();
         let mut tx = self.pool.begin().await?;
         let row = sqlx::query(concat!(
@@ -829,12 +968,12 @@ impl Store {
         .ok_or(StoreError::LeaseNotCurrent)?;
         end_lease(&mut tx, lease, "failed", now).await?;
         tx.commit().await?;
-        Ok(row.try_get(0)?)
+        parse_state(&row.try_get::<String, _>(0)?)
     }
 
     /// Gives a lease back (a worker shutting down): the run is queued again, keeping its
     /// checkpoint, without counting a failure (cancelled instead when its sweep was).
-    pub async fn release(&self, lease: &str) -> Result<String> {
+    pub async fn release(&self, lease: &str) -> Result<RunState> {
         let now = now_ms();
         let mut tx = self.pool.begin().await?;
         let row = sqlx::query(concat!(
@@ -851,7 +990,7 @@ impl Store {
         .ok_or(StoreError::LeaseNotCurrent)?;
         end_lease(&mut tx, lease, "released", now).await?;
         tx.commit().await?;
-        Ok(row.try_get(0)?)
+        parse_state(&row.try_get::<String, _>(0)?)
     }
 
     // ------------------------------------------------------------------ service numbers
@@ -895,6 +1034,27 @@ impl Store {
                 .await?,
         })
     }
+}
+
+/// Deletes a run's checkpoint and its chunks.
+async fn delete_checkpoint(
+    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+    run_id: i64,
+) -> Result<()> {
+    let old: Option<Option<i64>> =
+        sqlx::query("DELETE FROM checkpoints WHERE run_id = ? RETURNING upload_id")
+            .bind(run_id)
+            .fetch_optional(&mut **tx)
+            .await?
+            .map(|r| r.try_get(0))
+            .transpose()?;
+    if let Some(Some(upload)) = old {
+        sqlx::query("DELETE FROM checkpoint_uploads WHERE id = ?")
+            .bind(upload)
+            .execute(&mut **tx)
+            .await?;
+    }
+    Ok(())
 }
 
 async fn end_lease(

@@ -9,9 +9,9 @@
 
 use crate::client::{ApiClient, ClientError};
 use crate::dem::penetration::Progress;
+use crate::protocol::{self, ClaimRequest, CompleteRequest, HeartbeatAction, Lease};
 use crate::runner::{run_penetration, BedCache, Control, RunError, RunOptions, RunRecord};
-use crate::spec::{RawRunSpec, RunSpec};
-use serde_json::{json, Value};
+use crate::spec::RunSpec;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -121,13 +121,13 @@ async fn nap(s: &Shared, d: Duration) -> bool {
 async fn slot_loop(s: Arc<Shared>, slot: usize) {
     let mut backoff = Duration::from_millis(250);
     let mut idle_since = Instant::now();
-    let body = json!({
-        "worker": s.cfg.name,
-        "slots": s.cfg.slots as i64,
-        "threads": s.cfg.threads as i64,
-    });
+    let body = ClaimRequest {
+        worker: s.cfg.name.clone(),
+        slots: s.cfg.slots as i64,
+        threads: s.cfg.threads as i64,
+    };
     while !s.stop.load(Ordering::SeqCst) {
-        match s.client.post_json("/api/v1/leases", &body).await {
+        match s.client.claim(&body).await {
             Err(e) => {
                 tracing::warn!(slot, error = %e, retry_in_s = backoff.as_secs_f64(), "cannot claim");
                 if nap(&s, backoff).await {
@@ -135,7 +135,7 @@ async fn slot_loop(s: Arc<Shared>, slot: usize) {
                 }
                 backoff = (backoff * 2).min(s.cfg.max_backoff);
             }
-            Ok(Value::Null) => {
+            Ok(None) => {
                 backoff = Duration::from_millis(250);
                 if s.cfg.idle_exit.is_some_and(|d| idle_since.elapsed() >= d) {
                     tracing::info!(slot, "idle: exiting");
@@ -145,7 +145,7 @@ async fn slot_loop(s: Arc<Shared>, slot: usize) {
                     break;
                 }
             }
-            Ok(lease) => {
+            Ok(Some(lease)) => {
                 backoff = Duration::from_millis(250);
                 run_lease(&s, slot, lease).await;
                 idle_since = Instant::now();
@@ -167,25 +167,18 @@ struct RunRecordParts {
     bed_wall_s: f64,
 }
 
-async fn run_lease(s: &Arc<Shared>, slot: usize, lease: Value) {
-    let Some(token) = lease["lease"].as_str().map(str::to_string) else {
-        tracing::error!(%lease, "claim answer without a lease");
-        return;
-    };
-    let run_id = lease["run_id"].as_i64().unwrap_or(-1);
-    let base = format!("/api/v1/leases/{token}");
-    let spec = match serde_json::from_value::<RawRunSpec>(lease["spec"].clone())
-        .map_err(|e| e.to_string())
-        .and_then(|raw| RunSpec::from_raw(raw).map_err(|e| e.to_string()))
-    {
+async fn run_lease(s: &Arc<Shared>, slot: usize, lease: Lease) {
+    let run_id = lease.run_id;
+    let token = lease.lease;
+    let spec = match RunSpec::from_raw(lease.spec) {
         Ok(spec) => spec,
         Err(e) => {
-            report_failure(s, &base, &format!("invalid spec from the server: {e}")).await;
+            report_failure(s, &token, &format!("invalid spec from the server: {e}")).await;
             return;
         }
     };
-    let checkpoint = if lease["has_checkpoint"].as_bool() == Some(true) {
-        match s.client.get_bytes(&format!("{base}/checkpoint")).await {
+    let checkpoint = if lease.has_checkpoint {
+        match s.client.checkpoint(&token).await {
             Ok(b) => Some(b),
             Err(e) => {
                 tracing::warn!(run = run_id, error = %e, "cannot download the checkpoint: starting over");
@@ -208,7 +201,7 @@ async fn run_lease(s: &Arc<Shared>, slot: usize, lease: Value) {
     tokio::pin!(handle);
     let mut hb = tokio::time::interval(s.cfg.heartbeat_every);
     hb.tick().await;
-    let mut latest = json!({});
+    let mut latest = protocol::Progress::default();
     let mut lost = false;
     let mut rx_open = true;
     let mut final_checkpoint: Option<(Vec<u8>, u64)> = None;
@@ -219,18 +212,18 @@ async fn run_lease(s: &Arc<Shared>, slot: usize, lease: Value) {
             res = &mut handle => break res.ok(),
             msg = rx.recv(), if rx_open => match msg {
                 Some(Msg::Progress(p, eta)) => {
-                    latest = json!({
-                        "depth_m": p.depth_m,
-                        "target_depth_m": p.target_depth_m,
-                        "steps_done": p.steps_done as i64,
-                        "steps_total": p.steps_total as i64,
-                        "eta_s": eta,
-                    });
+                    latest = protocol::Progress {
+                        depth_m: Some(p.depth_m),
+                        target_depth_m: Some(p.target_depth_m),
+                        steps_done: Some(p.steps_done as i64),
+                        steps_total: Some(p.steps_total as i64),
+                        eta_s: eta,
+                    };
                 }
                 Some(Msg::Checkpoint(bytes, steps)) => {
                     if s.stop.load(Ordering::SeqCst) {
                         final_checkpoint = Some((bytes, steps));
-                    } else if let Err(e) = upload(s, &base, bytes, steps).await {
+                    } else if let Err(e) = upload(s, &token, bytes, steps).await {
                         if e.status() == Some(409) {
                             lost = true;
                             cancel.store(true, Ordering::SeqCst);
@@ -241,8 +234,8 @@ async fn run_lease(s: &Arc<Shared>, slot: usize, lease: Value) {
                 None => rx_open = false,
             },
             _ = hb.tick() => {
-                match s.client.post_json(&format!("{base}/heartbeat"), &latest).await {
-                    Ok(v) if v["action"] == "cancel" => {
+                match s.client.heartbeat(&token, &latest).await {
+                    Ok(r) if r.action == HeartbeatAction::Cancel => {
                         tracing::info!(run = run_id, "sweep cancelled: stopping the run");
                         cancel.store(true, Ordering::SeqCst);
                         lost = true;
@@ -287,40 +280,37 @@ async fn run_lease(s: &Arc<Shared>, slot: usize, lease: Value) {
                 bed_wall_s: parts.bed_wall_s,
                 resumed: outcome.resumed,
             };
-            let body = json!({ "curve_csv": outcome.curve.to_csv(), "record": record });
-            send_completion(s, &base, run_id, &body).await;
+            let body = CompleteRequest {
+                curve_csv: outcome.curve.to_csv(),
+                record,
+            };
+            send_completion(s, &token, run_id, &body).await;
         }
         Some(Err(RunError::Stopped)) | None if s.stop.load(Ordering::SeqCst) => {
             if let Some((bytes, steps)) = final_checkpoint {
-                if let Err(e) = upload(s, &base, bytes, steps).await {
+                if let Err(e) = upload(s, &token, bytes, steps).await {
                     tracing::warn!(run = run_id, error = %e, "final checkpoint upload failed");
                 }
             }
-            match s
-                .client
-                .post_json(&format!("{base}/release"), &json!({}))
-                .await
-            {
+            match s.client.release(&token).await {
                 Ok(_) => tracing::info!(run = run_id, "lease given back"),
                 Err(e) => tracing::warn!(run = run_id, error = %e, "cannot give the lease back"),
             }
         }
-        Some(Err(e)) => report_failure(s, &base, &e.to_string()).await,
-        None => report_failure(s, &base, "the solver thread panicked").await,
+        Some(Err(e)) => report_failure(s, &token, &e.to_string()).await,
+        None => report_failure(s, &token, "the solver thread panicked").await,
     }
 }
 
-async fn upload(s: &Shared, base: &str, bytes: Vec<u8>, steps: u64) -> Result<(), ClientError> {
-    s.client
-        .put_bytes(&format!("{base}/checkpoint?steps_done={steps}"), bytes)
-        .await
+async fn upload(s: &Shared, lease: &str, bytes: Vec<u8>, steps: u64) -> Result<(), ClientError> {
+    s.client.put_checkpoint(lease, bytes, steps).await
 }
 
 /// Sends the result, retrying while the server is away (a result is worth waiting for).
-async fn send_completion(s: &Shared, base: &str, run_id: i64, body: &Value) {
+async fn send_completion(s: &Shared, lease: &str, run_id: i64, body: &CompleteRequest) {
     let mut backoff = Duration::from_millis(250);
     loop {
-        match s.client.post_json(&format!("{base}/complete"), body).await {
+        match s.client.complete(lease, body).await {
             Ok(_) => {
                 tracing::info!(run = run_id, "result sent");
                 return;
@@ -347,13 +337,9 @@ async fn send_completion(s: &Shared, base: &str, run_id: i64, body: &Value) {
     }
 }
 
-async fn report_failure(s: &Shared, base: &str, error: &str) {
+async fn report_failure(s: &Shared, lease: &str, error: &str) {
     tracing::warn!(error, "run failed");
-    if let Err(e) = s
-        .client
-        .post_json(&format!("{base}/fail"), &json!({ "error": error }))
-        .await
-    {
+    if let Err(e) = s.client.fail(lease, error).await {
         tracing::warn!(error = %e, "cannot report the failure");
     }
 }
