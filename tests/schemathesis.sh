@@ -38,13 +38,9 @@ set +e
 rc=${PIPESTATUS[0]}
 set -e
 fivexx=$(grep -c ' 5[0-9][0-9] ' "$work/server.log" || true)
-cases=$(python3 - "$work/report" <<'PY'
-import glob, sys, xml.etree.ElementTree as ET
-n = sum(int(ET.parse(f).getroot().get("tests", 0)) for f in glob.glob(sys.argv[1] + "/*.xml"))
-print(n)
-PY
-)
-echo "schemathesis: exit $rc; operations' test cases in the junit report: $cases; server 5xx log lines: $fivexx"
+cases=$(sed -n 's/^ *\([0-9]*\) generated, .*/\1/p' "$work/out.txt" | tail -1)
+ops=$(sed -n 's/^ *Tested: \([0-9]*\).*/\1/p' "$work/out.txt" | tail -1)
+echo "schemathesis: exit $rc; ${cases:-0} test cases over ${ops:-0} operations; server 5xx log lines: $fivexx"
 if grep -q "ERROR.*internal error" "$work/server.log"; then
   echo "the server logged internal errors:" >&2; grep "internal error" "$work/server.log" | head >&2
   exit 1

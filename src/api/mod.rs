@@ -1162,7 +1162,7 @@ async fn put_checkpoint(
 }
 
 /// Bytes of one stored checkpoint chunk: what an upload holds in memory at most.
-const CHECKPOINT_CHUNK_BYTES: usize = 4 << 20;
+const CHECKPOINT_CHUNK_BYTES: usize = 1 << 20;
 
 /// Writes the body into the upload's chunks as it arrives; returns its length, bytes.
 async fn stream_checkpoint(st: &AppState, upload: i64, body: Body) -> ApiResult<i64> {
