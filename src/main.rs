@@ -100,6 +100,13 @@ enum Command {
         /// placement and settling wall time, steps, φ, fill height.
         #[arg(long)]
         prepare: bool,
+        /// Only place the advancing-front packing of the bed (no settle, no steps) and report
+        /// its grains, wall time and solid fraction: affordable for a paper-size bed.
+        #[arg(long)]
+        place_only: bool,
+        /// Bench the bed of this run spec (TOML) instead of the bench bed (e.g. jobs/paper.toml).
+        #[arg(long, conflicts_with = "grains")]
+        spec: Option<PathBuf>,
         #[command(flatten)]
         cache: CacheArgs,
     },
@@ -146,6 +153,17 @@ enum Command {
         /// Simulate even parameter points that already have a result.
         #[arg(long)]
         recompute: bool,
+        /// Submit nothing: print each run's grains, steps and particle-steps, the beds to
+        /// settle, and the time at --rate.
+        #[arg(long)]
+        dry_run: bool,
+        /// With --dry-run: particle-steps per second of one worker thread (default: the
+        /// 2026-12-17 measurement of a whole penetration on one core, docs/performance.md).
+        #[arg(long, default_value_t = PENETRATION_RATE_PER_CORE)]
+        rate: f64,
+        /// With --dry-run: cores working on the sweep at once.
+        #[arg(long, default_value_t = 2)]
+        cores: usize,
         #[command(flatten)]
         remote: RemoteArgs,
     },
@@ -430,7 +448,10 @@ fn large_buffers_from_mmap() {
     }
 }
 
-fn main() -> Result<()> {
+/// Parses, runs, and turns an error into one line on stderr and exit status 1: a user's
+/// mistake is not a crash, so no stack trace (whatever RUST_BACKTRACE says).
+fn main() -> std::process::ExitCode {
+    use std::io::IsTerminal;
     large_buffers_from_mmap();
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -438,8 +459,19 @@ fn main() -> Result<()> {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
+        // colour codes only for a terminal, never in a log file
+        .with_ansi(std::io::stderr().is_terminal())
         .init();
-    let cli = Cli::parse();
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run {
             spec,
@@ -470,9 +502,18 @@ fn main() -> Result<()> {
             preparation,
             lateral,
             prepare,
+            place_only,
+            spec,
             cache,
         } => with_threads(threads, |n| {
-            let spec = bench_spec(grains)?.with_raw(|r| {
+            let base = match spec {
+                Some(file) => RunSpec::from_toml(
+                    &std::fs::read_to_string(&file)
+                        .with_context(|| format!("reading {}", file.display()))?,
+                )?,
+                None => bench_spec(grains)?,
+            };
+            let spec = base.with_raw(|r| {
                 if let Some(p) = preparation {
                     r.bed.preparation = p;
                 }
@@ -480,6 +521,9 @@ fn main() -> Result<()> {
                     r.bed.lateral = l;
                 }
             })?;
+            if place_only {
+                return cmd_place(&spec);
+            }
             cmd_bench(spec, n, steps, skin, prepare, &cache.cache())
         }),
         Command::Fit(args) => {
@@ -508,8 +552,16 @@ fn main() -> Result<()> {
         Command::Worker(args) => cmd_worker(args),
         Command::Submit {
             file,
+            dry_run: true,
+            rate,
+            cores,
+            ..
+        } => cmd_plan(&file, rate, cores),
+        Command::Submit {
+            file,
             recompute,
             remote,
+            ..
         } => cmd_submit(&file, recompute, &remote),
         Command::Status { sweep, remote } => cmd_status(sweep, &remote),
         Command::Token { command } => cmd_token(command),
@@ -683,6 +735,49 @@ fn client(remote: &RemoteArgs) -> Result<demsweep::client::ApiClient> {
         &remote.server,
         remote.token.clone(),
     )?)
+}
+
+/// Particle-steps per second of a whole penetration on one core: `demsweep bench --threads 1`
+/// gave 7.23 M on 2026-12-17 (an idle machine), and a whole penetration runs at 0.84 of the
+/// bench rate (docs/performance.md).
+const PENETRATION_RATE_PER_CORE: f64 = 6.0e6;
+
+fn cmd_plan(file: &Path, rate: f64, cores: usize) -> Result<()> {
+    anyhow::ensure!(
+        rate.is_finite() && rate > 0.0,
+        "--rate must be a positive number"
+    );
+    anyhow::ensure!(cores >= 1, "--cores must be at least 1");
+    let text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let sweep = demsweep::sweep::SweepSpec::from_toml(&text)?;
+    let runs = sweep.expand(demsweep::sweep::DEFAULT_MAX_RUNS)?;
+    let plan = demsweep::sweep::Plan::of(&runs);
+    let hours = |ps: f64| ps / rate / cores as f64 / 3600.0;
+    println!("run\tgrains\tpenetration_steps\tparticle_steps\thours_one_core\tparams");
+    for ((i, c), r) in plan.runs.iter().zip(&runs) {
+        let params: Vec<String> = r.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        println!(
+            "{i}\t{:.0}\t{:.0}\t{:.3e}\t{:.2}\t{}",
+            c.grains,
+            c.penetration_steps,
+            c.particle_steps,
+            c.particle_steps / rate / 3600.0,
+            params.join(" ")
+        );
+    }
+    println!(
+        "{} runs, {} beds: {:.2e} particle-steps ({:.2e} penetrating, {:.2e} settling), \
+         about {:.1} hours on {cores} cores at {:.2e} particle-steps/s per core",
+        runs.len(),
+        plan.beds,
+        plan.total_particle_steps(),
+        plan.penetration_particle_steps,
+        plan.settle_particle_steps,
+        hours(plan.total_particle_steps()),
+        rate
+    );
+    Ok(())
 }
 
 fn cmd_submit(file: &Path, recompute: bool, remote: &RemoteArgs) -> Result<()> {
@@ -1017,6 +1112,36 @@ fn bench_spec(grains: Option<usize>) -> Result<RunSpec> {
         r.bed.width = 0.08 * scale;
         r.bed.length = 0.08 * scale;
     })?)
+}
+
+/// `demsweep bench --place-only`: the advancing front's placement alone (sequential).
+fn cmd_place(spec: &RunSpec) -> Result<()> {
+    let b = &spec.bed;
+    let t0 = Instant::now();
+    let g = demsweep::dem::bed::front_grains(spec, b.height);
+    let wall = t0.elapsed().as_secs_f64();
+    let n = g.len();
+    let volume: f64 = g
+        .radius
+        .iter()
+        .map(|r| 4.0 / 3.0 * std::f64::consts::PI * r.powi(3))
+        .sum();
+    let top = (0..n)
+        .map(|i| g.pos[i].z + g.radius[i])
+        .fold(0.0f64, f64::max);
+    println!(
+        "placement: box {} x {} m, fill to {} m, {} sides: grains={n} placement_s={wall:.2} \
+         grains_per_s={:.0} solid_fraction={:.4} (over the placed height {top:.4} m) \
+         memory_estimate_gb={:.2}",
+        b.width,
+        b.length,
+        b.height,
+        spec.raw().bed.lateral,
+        n as f64 / wall,
+        volume / (b.width * b.length * top),
+        n as f64 * demsweep::dem::BYTES_PER_GRAIN / 1e9
+    );
+    Ok(())
 }
 
 fn cmd_bench(

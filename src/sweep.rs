@@ -78,6 +78,45 @@ impl SweepRun {
     }
 }
 
+/// What a sweep will cost before it is submitted (`demsweep submit --dry-run`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    /// Per run: its cost.
+    pub runs: Vec<(usize, crate::dem::RunCost)>,
+    /// Distinct beds (bed and material specs): each is poured and settled once, then cached.
+    pub beds: usize,
+    /// grains × penetration steps over all runs.
+    pub penetration_particle_steps: f64,
+    /// grains × settle steps over the distinct beds.
+    pub settle_particle_steps: f64,
+}
+
+impl Plan {
+    /// The plan of expanded runs.
+    pub fn of(runs: &[SweepRun]) -> Plan {
+        let mut beds = std::collections::BTreeMap::new();
+        let mut costs = Vec::with_capacity(runs.len());
+        for r in runs {
+            let c = crate::dem::run_cost(&r.spec);
+            let raw = r.spec.raw();
+            let key = serde_json::to_string(&(&raw.bed, &raw.material)).unwrap_or_default();
+            beds.entry(key).or_insert(c.grains * c.settle_steps);
+            costs.push((r.index, c));
+        }
+        Plan {
+            penetration_particle_steps: costs.iter().map(|(_, c)| c.particle_steps).sum(),
+            settle_particle_steps: beds.values().sum(),
+            beds: beds.len(),
+            runs: costs,
+        }
+    }
+
+    /// Penetrations and settling, particle-steps.
+    pub fn total_particle_steps(&self) -> f64 {
+        self.penetration_particle_steps + self.settle_particle_steps
+    }
+}
+
 impl SweepSpec {
     /// Parses a TOML sweep file (`demsweep submit jobs/x.toml`).
     pub fn from_toml(text: &str) -> Result<Self, SweepError> {

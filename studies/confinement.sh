@@ -69,6 +69,11 @@ for table in ("results", "curves"):
         lines.append(f"INSERT OR IGNORE INTO {table} ({', '.join(cols)}) VALUES ({vals});")
 lines.append("COMMIT;")
 open(sys.argv[2], "w").write("\n".join(lines) + "\n")
+# the run specs of the results, for readers of results.sql without a database
+import json, os
+specs = {h: json.loads(t) for h, t in con.execute(
+    "SELECT DISTINCT r.spec_hash, r.spec_json FROM runs r JOIN results s ON s.spec_hash = r.spec_hash")}
+json.dump(specs, open(os.path.join(os.path.dirname(sys.argv[2]), "specs.json"), "w"), indent=1, sort_keys=True)
 n = con.execute("SELECT count(*) FROM results").fetchone()[0]
 print(f"{sys.argv[2]}: {n} results")
 PY
@@ -98,6 +103,9 @@ PY
 work() {
   for w in $(seq "${WORKERS:-2}"); do
     nice -n 10 "$DS" worker --token "$(cat "$DIR/work.token")" --threads 1 --name "$1-$w" >> "$DIR/worker-$w.log" 2>&1 &
+    # with autogroup scheduling, nice counts only inside a session: lower the session's too,
+    # so that a build or a benchmark beside the study takes the cores first
+    echo 10 > "/proc/$!/autogroup" 2>/dev/null || true
   done
   local seen=-1
   while kill -0 $SERVER 2>/dev/null; do
@@ -125,11 +133,20 @@ case "${1:-run}" in
     snapshot
     ;;
   report)
-    start_server
-    export DEMSWEEP_TOKEN=$(cat "$DIR/submit.token")
-    # every finished run of the whole job, whichever sweep ran it: the job submitted whole is
-    # answered from the result cache; it is cancelled afterwards, so that no worker runs its
-    # open points twice beside the seed sweeps
+    # a database of its own, loaded from results.sql: the tables read the finished results
+    # without touching a running study (whose workers would lease the report's open runs)
+    DB=$(mktemp -d)/report.db
+    PORT=$((PORT + 1)); export DEMSWEEP_SERVER=http://127.0.0.1:$PORT
+    rm -f "$DIR/submit.token.report" "$DIR/work.token.report"
+    "$DS" token create --db "$DB" --role submit > "$DIR/submit.token.report"
+    "$DS" serve --db "$DB" --listen 127.0.0.1:$PORT >> "$DIR/server-report.log" 2>&1 &
+    SERVER=$!
+    trap 'kill $(jobs -p) 2>/dev/null; wait' EXIT
+    for _ in $(seq 100); do curl -sf "$DEMSWEEP_SERVER/healthz" > /dev/null && break; sleep 0.1; done
+    import_results
+    export DEMSWEEP_TOKEN=$(cat "$DIR/submit.token.report")
+    # every finished run of the whole job: the job submitted whole is answered from the
+    # result cache, its other runs stay queued (no worker serves this server)
     id=$("$DS" submit jobs/confinement.toml | tail -1)
     "$DS" status "$id" || true
     for f in md csv; do
@@ -138,13 +155,11 @@ case "${1:-run}" in
     "$DS" table field bed.width+bed.length --sweep "$id" --format json > docs/confinement/k_width.json
     "$DS" table field bed.width+bed.length --sweep "$id" --format md \
       --plot docs/confinement/k_width.svg --x-scale 100 --x-label "box side W/R̃ (R̃ = 10 mm)" > /dev/null
-    curl -sf -X POST -H "Authorization: Bearer $DEMSWEEP_TOKEN" "$DEMSWEEP_SERVER/api/v1/sweeps/$id/cancel" > /dev/null
-    if [ -f "$DIR/confinement-floor.id" ]; then
-      fid=$(cat "$DIR/confinement-floor.id")
-      "$DS" table field bed.height --sweep "$fid" --format md > docs/confinement/k_height.md
-      "$DS" table field bed.height --sweep "$fid" --format md \
-        --plot docs/confinement/k_height.svg --x-scale 1000 --x-label "fill height H, mm" > /dev/null
-    fi
+    fid=$("$DS" submit jobs/confinement-floor.toml | tail -1)
+    "$DS" table field bed.height --sweep "$fid" --format md > docs/confinement/k_height.md
+    "$DS" table field bed.height --sweep "$fid" --format md \
+      --plot docs/confinement/k_height.svg --x-scale 1000 --x-label "fill height H, mm" > /dev/null || true
+    python3 studies/confinement_window.py "$RESULTS" > /dev/null
     echo "docs/confinement/: $(ls docs/confinement | tr '\n' ' ')"
     ;;
   *) echo "usage: $0 run|floor|report|snapshot" >&2; exit 2;;

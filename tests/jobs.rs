@@ -98,3 +98,50 @@ fn every_reduced_sweep_has_its_paper_scale_twin() {
             .any(|v| v.as_f64() == Some(0.23)));
     }
 }
+
+/// Every sweep's header states its cost as `demsweep submit FILE --dry-run` computes it
+/// (jobs/costs.py writes it): the same number of runs and beds, and particle-steps within
+/// the two figures it is rounded to. A header that quotes a stale rate or total fails.
+#[test]
+fn every_sweep_header_states_the_cost_of_its_plan() {
+    for file in job_files() {
+        let text = std::fs::read_to_string(&file).unwrap();
+        let stem = file.file_stem().unwrap().to_str().unwrap().to_string();
+        let Ok(sweep) = SweepSpec::from_toml(&text) else {
+            continue; // plain run specs
+        };
+        if !text.contains("\n[grid]") {
+            continue;
+        }
+        let plan = demsweep::sweep::Plan::of(&sweep.expand(DEFAULT_MAX_RUNS).unwrap());
+        let header: String = text
+            .lines()
+            .take_while(|l| l.starts_with('#'))
+            .map(|l| l.trim_start_matches('#').trim())
+            .collect::<Vec<_>>()
+            .join(" ");
+        let cost = header
+            .split("Cost (`demsweep submit")
+            .nth(1)
+            .unwrap_or_else(|| panic!("{stem}: no cost sentence (run jobs/costs.py)"));
+        assert!(
+            cost.contains(&format!("{} runs on {} beds", plan.runs.len(), plan.beds)),
+            "{stem}: {cost}"
+        );
+        let stated: f64 = cost
+            .split("about ")
+            .nth(1)
+            .and_then(|s| s.split(' ').next())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("{stem}: no particle-steps figure in {cost}"));
+        let computed = plan.total_particle_steps();
+        assert!(
+            (stated / computed - 1.0).abs() < 0.05,
+            "{stem}: the header says {stated:e} particle-steps, the plan {computed:e}"
+        );
+        assert!(
+            !header.contains("4.55e6"),
+            "{stem}: the old hand-quoted rate is still in the header"
+        );
+    }
+}

@@ -70,7 +70,14 @@ pub struct RunCost {
     pub particle_steps: f64,
     /// Estimated peak memory, bytes.
     pub memory_bytes: f64,
+    /// Estimated steps to pour and settle the bed (paid once per bed: beds are cached).
+    pub settle_steps: f64,
 }
+
+/// Simulated time a poured bed takes to come to rest, s, at the bench bed's fill height of
+/// 60 mm: 53,000 steps of 7.59 µs (the bench pour, docs/performance.md 2026-12-17). Taller
+/// beds take longer, as the fall: × sqrt(H / 60 mm). An estimate for plans, not a bound.
+pub const SETTLE_TIME_AT_60_MM_S: f64 = 0.402;
 
 /// The cost of a spec's run ([`RunCost`]).
 pub fn run_cost(spec: &RunSpec) -> RunCost {
@@ -94,6 +101,7 @@ pub fn run_cost(spec: &RunSpec) -> RunCost {
         penetration_steps: steps,
         particle_steps: grains * steps,
         memory_bytes: grains * BYTES_PER_GRAIN,
+        settle_steps: SETTLE_TIME_AT_60_MM_S * (b.height / 0.060).sqrt() / dt,
     }
 }
 
