@@ -158,7 +158,8 @@ case "${1:-run}" in
     fid=$("$DS" submit jobs/confinement-floor.toml | tail -1)
     "$DS" table field bed.height --sweep "$fid" --format md > docs/confinement/k_height.md
     "$DS" table field bed.height --sweep "$fid" --format md \
-      --plot docs/confinement/k_height.svg --x-scale 1000 --x-label "fill height H, mm" > /dev/null || true
+      --plot docs/confinement/k_height.svg --x-scale 1000 --x-label "fill height H, mm" > /dev/null 2>&1 \
+      || rm -f docs/confinement/k_height.md docs/confinement/k_height.svg  # no floor run finished yet
     python3 studies/confinement_window.py "$RESULTS" > /dev/null
     echo "docs/confinement/: $(ls docs/confinement | tr '\n' ' ')"
     ;;

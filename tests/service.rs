@@ -11,7 +11,11 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-const BIN: &str = env!("CARGO_BIN_EXE_demsweep");
+/// The binary under test: this build's, or `DEMSWEEP_TEST_BIN` (to run these tests against
+/// another build, e.g. to see which faults an older one still has).
+static BIN: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
+    std::env::var("DEMSWEEP_TEST_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_demsweep").into())
+});
 static SERIAL: Mutex<()> = Mutex::new(());
 
 fn bed_cache() -> PathBuf {
@@ -79,7 +83,7 @@ struct Server {
 }
 
 fn token(db: &Path, role: &str) -> String {
-    let o = Command::new(BIN)
+    let o = Command::new(&*BIN)
         .args([
             "token",
             "create",
@@ -118,7 +122,7 @@ impl Server {
             .append(true)
             .open(self.dir.join("server.log"))
             .unwrap();
-        let child = Command::new(BIN)
+        let child = Command::new(&*BIN)
             .args([
                 "serve",
                 "--db",
@@ -226,7 +230,7 @@ impl Server {
 
     fn worker(&self, name: &str, extra: &[&str]) -> Proc {
         let log = std::fs::File::create(self.dir.join(format!("{name}.log"))).unwrap();
-        let child = Command::new(BIN)
+        let child = Command::new(&*BIN)
             .args([
                 "worker",
                 "--server",
@@ -336,7 +340,7 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
     )
     .unwrap();
     let cli = |args: &[&str]| {
-        let o = Command::new(BIN)
+        let o = Command::new(&*BIN)
             .args(args)
             .env("DEMSWEEP_SERVER", srv.url())
             .env("DEMSWEEP_TOKEN", &srv.submit)
@@ -558,7 +562,7 @@ fn tokens_are_listed_expire_and_are_revoked() {
     let srv = Server::start("tokens", &[]);
     let db = srv.db.to_str().unwrap();
     let cli = |args: &[&str]| {
-        let o = Command::new(BIN)
+        let o = Command::new(&*BIN)
             .args(args)
             .env("RUST_LOG", "warn")
             .output()
@@ -1387,7 +1391,7 @@ fn auth_roles_and_bad_sweeps_answer_4xx_naming_the_field_and_queue_nothing() {
     // NaN only exists in TOML: the CLI path names the field too.
     let toml = srv.dir.join("nan.toml");
     std::fs::write(&toml, "name = \"n\"\n[base.material]\ndensity = nan\n").unwrap();
-    let o = Command::new(BIN)
+    let o = Command::new(&*BIN)
         .args([
             "submit",
             toml.to_str().unwrap(),

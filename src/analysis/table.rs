@@ -75,7 +75,13 @@ impl RunSummary {
     pub fn from_spec(spec: &RunSpec, fit: Option<CurveFit>) -> Result<Self, AnalysisError> {
         let v = serde_json::to_value(spec.raw())
             .map_err(|e| AnalysisError::Serialise(e.to_string()))?;
-        Ok(RunSummary::new(flatten_params(&v), fit))
+        let mut params = flatten_params(&v);
+        // the one default the canonical JSON leaves out (so that the specs of walled beds
+        // kept their hashes when periodic sides came): a table names it all the same
+        params
+            .entry("bed.lateral".to_string())
+            .or_insert_with(|| Value::String("walls".into()));
+        Ok(RunSummary::new(params, fit))
     }
 
     /// μ_pp of the run, when present and numeric.
@@ -954,6 +960,13 @@ mod tests {
 
     /// A square box of varying size (`bed.width+bed.length`, a joined grid key): one series,
     /// one row per size; a run whose sides differ is skipped with the reason.
+    #[test]
+    fn walled_beds_are_named_walls_in_tables() {
+        let spec = RunSpec::from_toml(include_str!("../../jobs/tiny.toml")).unwrap();
+        let s = RunSummary::from_spec(&spec, None).unwrap();
+        assert_eq!(s.params["bed.lateral"], Value::String("walls".into()));
+    }
+
     #[test]
     fn a_joined_field_groups_square_boxes_by_their_side() {
         let run = |side: f64, length: f64, seed: u64| {
