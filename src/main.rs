@@ -115,7 +115,8 @@ enum Command {
     /// The whole service on this machine: server, workers and a small friction sweep,
     /// live progress, the K(μ) table and a report (folder ./demsweep-demo).
     Demo {
-        /// A two-run sweep on the tiny bed (about a minute) instead of the four-run demo.
+        /// A four-run sweep on the tiny bed (two packings of two μ, about a minute) instead of
+        /// the four-run demo on a larger bed.
         #[arg(long)]
         quick: bool,
         /// The demo folder (database, settled beds, logs, report).
