@@ -101,6 +101,19 @@ fn is_walls(lateral: &str) -> bool {
     lateral == "walls"
 }
 
+impl RawRunSpec {
+    /// The spec as JSON with every field, the defaults that the canonical JSON leaves out
+    /// (`bed.lateral = "walls"`) included: what tables and run filters read by dotted path.
+    pub fn to_full_value(&self) -> serde_json::Result<serde_json::Value> {
+        let mut v = serde_json::to_value(self)?;
+        if let Some(bed) = v.get_mut("bed").and_then(serde_json::Value::as_object_mut) {
+            bed.entry("lateral")
+                .or_insert_with(|| serde_json::Value::String(self.bed.lateral.clone()));
+        }
+        Ok(v)
+    }
+}
+
 impl Default for RawBed {
     fn default() -> Self {
         RawBed {

@@ -73,15 +73,11 @@ impl RunSummary {
 
     /// The spec's wire form (every default filled) flattened to dotted fields.
     pub fn from_spec(spec: &RunSpec, fit: Option<CurveFit>) -> Result<Self, AnalysisError> {
-        let v = serde_json::to_value(spec.raw())
+        let v = spec
+            .raw()
+            .to_full_value()
             .map_err(|e| AnalysisError::Serialise(e.to_string()))?;
-        let mut params = flatten_params(&v);
-        // the one default the canonical JSON leaves out (so that the specs of walled beds
-        // kept their hashes when periodic sides came): a table names it all the same
-        params
-            .entry("bed.lateral".to_string())
-            .or_insert_with(|| Value::String("walls".into()));
-        Ok(RunSummary::new(params, fit))
+        Ok(RunSummary::new(flatten_params(&v), fit))
     }
 
     /// μ_pp of the run, when present and numeric.

@@ -842,31 +842,49 @@ async fn list_runs(
     };
     let state = state.map(RunState::as_str);
     st.store.get_sweep(sweep).await?;
-    if q.is_empty() {
-        let (rows, total) = st.store.list_runs_page(sweep, state, limit, offset).await?;
-        let items = rows
-            .iter()
-            .map(|r| run_view(r, false))
-            .collect::<ApiResult<Vec<_>>>()?;
-        return Ok(Json(RunPage {
-            items,
-            total,
-            limit,
-            offset,
-        }));
-    }
+    let (rows, total) = if q.is_empty() {
+        st.store.list_runs_page(sweep, state, limit, offset).await?
+    } else {
+        filtered_runs(&st, sweep, state, &q, limit, offset).await?
+    };
+    let items = rows
+        .iter()
+        .map(|r| run_view(r, false))
+        .collect::<ApiResult<Vec<_>>>()?;
+    Ok(Json(RunPage {
+        items,
+        total,
+        limit,
+        offset,
+    }))
+}
+
+/// The page of a sweep's runs whose full spec matches every filter (dotted path → value), and
+/// how many match in all.
+async fn filtered_runs(
+    st: &AppState,
+    sweep: i64,
+    state: Option<&str>,
+    q: &BTreeMap<String, String>,
+    limit: i64,
+    offset: i64,
+) -> ApiResult<(Vec<RunRow>, i64)> {
     let rows = st.store.list_runs(sweep, state).await?;
     // Remaining keys filter on the run's full spec, by dotted path; a path that is no
     // run's spec field (nor a default one) is refused: a typo once returned nothing, silently.
     let mut known: std::collections::BTreeSet<String> = crate::analysis::table::flatten_params(
-        &serde_json::to_value(RawRunSpec::default()).map_err(StoreError::from)?,
+        &RawRunSpec::default()
+            .to_full_value()
+            .map_err(StoreError::from)?,
     )
     .into_keys()
     .collect();
     let mut kept = Vec::new();
-    for r in &rows {
-        let spec: Value = serde_json::from_str(&r.spec_json).map_err(StoreError::from)?;
-        let flat = crate::analysis::table::flatten_params(&spec);
+    for r in rows {
+        let spec: RawRunSpec = serde_json::from_str(&r.spec_json).map_err(StoreError::from)?;
+        let flat = crate::analysis::table::flatten_params(
+            &spec.to_full_value().map_err(StoreError::from)?,
+        );
         let ok = q
             .iter()
             .all(|(k, want)| flat.get(k).is_some_and(|v| matches(v, want)));
@@ -882,18 +900,12 @@ async fn list_runs(
         ));
     }
     let total = kept.len() as i64;
-    let items = kept
+    let page = kept
         .into_iter()
         .skip(offset as usize)
         .take(limit as usize)
-        .map(|r| run_view(r, false))
-        .collect::<ApiResult<Vec<_>>>()?;
-    Ok(Json(RunPage {
-        items,
-        total,
-        limit,
-        offset,
-    }))
+        .collect();
+    Ok((page, total))
 }
 
 /// One run with its full spec, `run.json` and fit.

@@ -86,14 +86,9 @@ pub struct InputErrors;
 
 impl IntoResponses for InputErrors {
     fn responses() -> BTreeMap<String, RefOr<Response>> {
-        errors(&[
-            BAD_REQUEST,
-            UNAUTHORIZED,
-            FORBIDDEN,
-            NOT_FOUND,
-            TOO_LARGE,
-            INVALID,
-        ])
+        let mut r = ReadErrors::responses();
+        r.extend(errors(&[TOO_LARGE]));
+        r
     }
 }
 
@@ -102,17 +97,11 @@ pub struct LeaseErrors;
 
 impl IntoResponses for LeaseErrors {
     fn responses() -> BTreeMap<String, RefOr<Response>> {
-        errors(&[
-            BAD_REQUEST,
-            UNAUTHORIZED,
-            FORBIDDEN,
-            NOT_FOUND,
-            (
-                409,
-                "The lease is not the run's current one (it expired and was taken over, or ended)",
-            ),
-            TOO_LARGE,
-            INVALID,
-        ])
+        let mut r = InputErrors::responses();
+        r.extend(errors(&[(
+            409,
+            "The lease is not the run's current one (it expired and was taken over, or ended)",
+        )]));
+        r
     }
 }
