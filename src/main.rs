@@ -396,7 +396,8 @@ struct ServeArgs {
     /// Largest grains x penetration steps a run may take (a paper-size run is ~3e12).
     #[arg(long, default_value_t = 1e13)]
     max_particle_steps_per_run: f64,
-    /// Largest total of the run specs one sweep stores, bytes (each run keeps its spec).
+    /// Largest total one sweep stores, bytes: its distinct run specs (each stored once, by
+    /// hash) and about 256 bytes per run row.
     #[arg(long, default_value_t = 64 << 20)]
     max_sweep_bytes: usize,
 }

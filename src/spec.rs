@@ -728,7 +728,7 @@ fn regular_polygon(n: usize, area: f64) -> Vec<[f64; 2]> {
 }
 
 /// Most vertices of a user polygon: the contact test visits every side of the prism for every
-/// grain near it, and each run stores its spec (a 5,000-vertex polygon once made one sweep
+/// grain near it, and each distinct run spec is stored (a 5,000-vertex polygon once made one sweep
 /// write 712 MB).
 pub const MAX_POLYGON_VERTICES: usize = 64;
 

@@ -71,8 +71,11 @@ lines.append("COMMIT;")
 open(sys.argv[2], "w").write("\n".join(lines) + "\n")
 # the run specs of the results, for readers of results.sql without a database
 import json, os
+# run_specs since migration 0005 (one row per spec), runs.spec_json before it
+table = "run_specs" if con.execute(
+    "SELECT 1 FROM sqlite_master WHERE name = 'run_specs'").fetchone() else "runs"
 specs = {h: json.loads(t) for h, t in con.execute(
-    "SELECT DISTINCT r.spec_hash, r.spec_json FROM runs r JOIN results s ON s.spec_hash = r.spec_hash")}
+    f"SELECT DISTINCT r.spec_hash, r.spec_json FROM {table} r JOIN results s ON s.spec_hash = r.spec_hash")}
 json.dump(specs, open(os.path.join(os.path.dirname(sys.argv[2]), "specs.json"), "w"), indent=1, sort_keys=True)
 n = con.execute("SELECT count(*) FROM results").fetchone()[0]
 print(f"{sys.argv[2]}: {n} results")

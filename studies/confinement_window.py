@@ -44,7 +44,10 @@ def main():
     path = sys.argv[1] if len(sys.argv) > 1 else os.path.join(here, "confinement", "results.sql")
     con = load(path)
     if path.endswith(".db"):
-        specs = {h: json.loads(t) for h, t in con.execute("SELECT spec_hash, spec_json FROM runs")}
+        # run_specs since migration 0005, runs.spec_json before it
+        table = "run_specs" if con.execute(
+            "SELECT 1 FROM sqlite_master WHERE name = 'run_specs'").fetchone() else "runs"
+        specs = {h: json.loads(t) for h, t in con.execute(f"SELECT spec_hash, spec_json FROM {table}")}
     else:
         specs = json.load(open(os.path.join(os.path.dirname(path), "specs.json")))
     rows = []

@@ -1317,6 +1317,64 @@ fn runs_beyond_the_servers_budget_are_refused_at_submit() {
     assert!(v["rule"].as_str().unwrap().contains("GB"), "{v}");
 }
 
+/// The database's size with its write-ahead log folded in: the server is stopped (a clean
+/// shutdown checkpoints the log into the file), measured and started again.
+fn settled_db_bytes(srv: &mut Server) -> u64 {
+    assert!(
+        srv.proc.as_mut().unwrap().sigterm_and_wait(30),
+        "server did not stop"
+    );
+    let size = |p: PathBuf| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+    let bytes = size(srv.db.clone()) + size(srv.db.with_extension("db-wal"));
+    srv.spawn();
+    bytes
+}
+
+#[test]
+fn a_resubmitted_sweep_stores_its_run_specs_once() {
+    // Fault 1, storage: every run stored its full spec, so resubmitting a sweep of polygon
+    // intruders wrote the same megabytes again each time. Specs are stored once per hash.
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut srv = Server::start("spec-dedupe", &[]);
+    let mut spec = base(0.05);
+    let vertices: Vec<[f64; 2]> = (0..64)
+        .map(|i| {
+            let t = i as f64 * std::f64::consts::TAU / 64.0;
+            [0.0045 * t.cos(), 0.0045 * t.sin()]
+        })
+        .collect();
+    spec["intruder"]["shape"] = json!("polygon");
+    spec["intruder"]["vertices"] = json!(vertices);
+    let seeds: Vec<i64> = (1..=400).collect();
+    let sweep = json!({ "name": "polygons", "base": spec, "grid": { "bed.seed": seeds } });
+    let empty = settled_db_bytes(&mut srv);
+    let first = srv.submit(&sweep);
+    let once = settled_db_bytes(&mut srv);
+    let mut ids = vec![first];
+    for _ in 0..5 {
+        ids.push(srv.submit(&sweep));
+    }
+    let six = settled_db_bytes(&mut srv);
+    let (first_growth, later_growth) = (once - empty, six - once);
+    eprintln!(
+        "database growth: first submit {first_growth} B, five resubmissions {later_growth} B"
+    );
+    assert!(
+        first_growth > 1_000_000,
+        "400 specs of 64 vertices are over 1 MB: the first submit grew the file by {first_growth} B"
+    );
+    assert!(
+        later_growth < 2 * first_growth,
+        "five resubmissions grew the file by {later_growth} B, the first submit by \
+         {first_growth} B: the specs were stored again"
+    );
+    // every run still has its spec: the runs of the last copy lease the same spec as the first
+    let a = srv.get(&format!("/api/v1/runs/{}", srv.runs(first)[7]["id"]));
+    let b = srv.get(&format!("/api/v1/runs/{}", srv.runs(ids[5])[7]["id"]));
+    assert_eq!(a["spec"], b["spec"], "{a}\n{b}");
+    assert_eq!(a["spec"]["intruder"]["shape"], "polygon", "{a}");
+}
+
 #[test]
 fn auth_roles_and_bad_sweeps_answer_4xx_naming_the_field_and_queue_nothing() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

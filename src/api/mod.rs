@@ -70,10 +70,20 @@ pub const SQLITE_MAX_BLOB: usize = 1_000_000_000;
 
 /// Refuses runs beyond the server's budget, naming the field, the estimate and the flag.
 fn check_budget(cfg: &ServerConfig, runs: &[crate::sweep::SweepRun]) -> ApiResult<()> {
-    // every run stores its full spec: bound the bytes one submit writes
+    // every distinct run spec is stored once (by hash), every run its row: bound the bytes
+    // one submit writes
+    let mut seen = std::collections::HashSet::new();
     let bytes: usize = runs
         .iter()
-        .map(|r| r.spec.canonical_json().len() + 256)
+        .map(|r| {
+            let spec = r.spec.canonical_json();
+            let row = 256;
+            if seen.insert(crate::spec::sha256_hex(spec.as_bytes())) {
+                spec.len() + row
+            } else {
+                row
+            }
+        })
         .sum();
     if bytes > cfg.max_sweep_bytes {
         return Err(ApiError::Invalid(SweepError {

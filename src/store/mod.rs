@@ -162,7 +162,7 @@ pub struct RunRow {
     pub fit_json: Option<String>,
 }
 
-const RUN_COLUMNS: &str = "r.id, r.sweep_id, r.idx, r.params_json, r.spec_json, r.spec_hash, \
+const RUN_COLUMNS: &str = "r.id, r.sweep_id, r.idx, r.params_json, sp.spec_json, r.spec_hash, \
     r.solver_version, r.state, r.attempts, r.failures, r.last_error, r.cached, r.result_id, \
     r.worker_id, r.lease_expires, r.depth_m, r.target_depth_m, r.steps_done, r.steps_total, \
     r.eta_s, r.created_at, r.updated_at, res.metrics_json, res.fit_json";
@@ -229,6 +229,10 @@ macro_rules! sweep_cancelled {
         "(SELECT s.state FROM sweeps s WHERE s.id = runs.sweep_id) = 'cancelled'"
     };
 }
+
+/// Rows per multi-row statement of a submit: 10 bound values a run row, far below SQLite's
+/// 32,766 variables per statement.
+const BATCH_ROWS: usize = 500;
 
 /// The database.
 #[derive(Clone, Debug)]
@@ -352,46 +356,71 @@ impl Store {
         .fetch_one(&mut *tx)
         .await?
         .try_get(0)?;
+        // the runs' identities, their specs once per hash (a resubmitted sweep stores no
+        // second copy) and the cached results, in batches of multi-row statements: a
+        // 10,000-run sweep is a few dozen statements, not 30,000
+        let identities: Vec<(String, &'static str)> = runs.iter().map(|r| r.identity()).collect();
+        let mut cache = std::collections::HashMap::<(String, String), i64>::new();
+        for (batch, ids) in runs.chunks(BATCH_ROWS).zip(identities.chunks(BATCH_ROWS)) {
+            let mut specs = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+                "INSERT OR IGNORE INTO run_specs (spec_hash, spec_json) ",
+            );
+            specs.push_values(batch.iter().zip(ids), |mut row, (run, (hash, _))| {
+                row.push_bind(hash.clone())
+                    .push_bind(run.spec.canonical_json());
+            });
+            specs.build().execute(&mut *tx).await?;
+            if !spec.recompute {
+                // the newest result of each identity (spec hash, solver version)
+                let mut lookup = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+                    "SELECT spec_hash, solver_version, max(id) FROM results \
+                     WHERE (spec_hash, solver_version) IN (",
+                );
+                lookup.push_values(ids, |mut row, (hash, solver)| {
+                    row.push_bind(hash.clone()).push_bind(*solver);
+                });
+                lookup.push(") GROUP BY spec_hash, solver_version");
+                for row in lookup.build().fetch_all(&mut *tx).await? {
+                    cache.insert((row.try_get(0)?, row.try_get(1)?), row.try_get(2)?);
+                }
+            }
+        }
         let mut cached = 0;
-        for run in runs {
-            let (hash, solver) = run.identity();
-            let result_id: Option<i64> = if spec.recompute {
-                None
-            } else {
-                sqlx::query(
-                    "SELECT id FROM results WHERE spec_hash = ? AND solver_version = ? \
-                     ORDER BY id DESC LIMIT 1",
-                )
-                .bind(&hash)
-                .bind(solver)
-                .fetch_optional(&mut *tx)
-                .await?
-                .map(|r| r.try_get(0))
-                .transpose()?
-            };
-            cached += usize::from(result_id.is_some());
-            sqlx::query(
-                "INSERT INTO runs (sweep_id, idx, params_json, spec_json, spec_hash, \
-                 solver_version, state, cached, result_id, created_at, updated_at) \
-                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            )
-            .bind(sweep_id)
-            .bind(run.index as i64)
-            .bind(serde_json::to_string(&run.params)?)
-            .bind(run.spec.canonical_json())
-            .bind(&hash)
-            .bind(solver)
-            .bind(if result_id.is_some() {
-                "done"
-            } else {
-                "queued"
-            })
-            .bind(result_id.is_some())
-            .bind(result_id)
-            .bind(now)
-            .bind(now)
-            .execute(&mut *tx)
-            .await?;
+        for (batch, ids) in runs.chunks(BATCH_ROWS).zip(identities.chunks(BATCH_ROWS)) {
+            let mut insert = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+                "INSERT INTO runs (sweep_id, idx, params_json, spec_hash, solver_version, state, \
+                 cached, result_id, created_at, updated_at) ",
+            );
+            let mut rows = Vec::with_capacity(batch.len());
+            for (run, (hash, solver)) in batch.iter().zip(ids) {
+                let result_id = cache.get(&(hash.clone(), solver.to_string())).copied();
+                cached += usize::from(result_id.is_some());
+                rows.push((
+                    run,
+                    hash,
+                    *solver,
+                    result_id,
+                    serde_json::to_string(&run.params)?,
+                ));
+            }
+            insert.push_values(rows, |mut row, (run, hash, solver, result_id, params)| {
+                let state = if result_id.is_some() {
+                    "done"
+                } else {
+                    "queued"
+                };
+                row.push_bind(sweep_id)
+                    .push_bind(run.index as i64)
+                    .push_bind(params)
+                    .push_bind(hash.clone())
+                    .push_bind(solver)
+                    .push_bind(state)
+                    .push_bind(result_id.is_some())
+                    .push_bind(result_id)
+                    .push_bind(now)
+                    .push_bind(now);
+            });
+            insert.build().execute(&mut *tx).await?;
         }
         tx.commit().await?;
         Ok((sweep_id, cached))
@@ -506,7 +535,8 @@ impl Store {
     /// A sweep's runs in grid order, optionally of one state.
     pub async fn list_runs(&self, sweep_id: i64, state: Option<&str>) -> Result<Vec<RunRow>> {
         let sql = format!(
-            "SELECT {RUN_COLUMNS} FROM runs r LEFT JOIN results res ON res.id = r.result_id \
+            "SELECT {RUN_COLUMNS} FROM runs r JOIN run_specs sp ON sp.spec_hash = r.spec_hash \
+             LEFT JOIN results res ON res.id = r.result_id \
              WHERE r.sweep_id = ? AND (? IS NULL OR r.state = ?) ORDER BY r.idx"
         );
         Ok(sqlx::query_as::<_, RunRow>(&sql)
@@ -528,7 +558,7 @@ impl Store {
         offset: i64,
     ) -> Result<(Vec<RunRow>, i64)> {
         let columns = RUN_COLUMNS
-            .replace("r.spec_json", "'' AS spec_json")
+            .replace("sp.spec_json", "'' AS spec_json")
             .replace("res.metrics_json", "NULL AS metrics_json");
         let sql = format!(
             "SELECT {columns} FROM runs r LEFT JOIN results res ON res.id = r.result_id \
@@ -556,8 +586,8 @@ impl Store {
 
     pub async fn get_run(&self, id: i64) -> Result<RunRow> {
         let sql = format!(
-            "SELECT {RUN_COLUMNS} FROM runs r LEFT JOIN results res ON res.id = r.result_id \
-             WHERE r.id = ?"
+            "SELECT {RUN_COLUMNS} FROM runs r JOIN run_specs sp ON sp.spec_hash = r.spec_hash \
+             LEFT JOIN results res ON res.id = r.result_id WHERE r.id = ?"
         );
         sqlx::query_as::<_, RunRow>(&sql)
             .bind(id)
@@ -662,7 +692,8 @@ impl Store {
              worker_id = ?3, attempts = attempts + 1, updated_at = ?4 \
              WHERE id = (SELECT id FROM runs INDEXED BY runs_queued WHERE state = 'queued' \
                          ORDER BY id LIMIT 1) \
-             RETURNING id, sweep_id, spec_json, attempts",
+             RETURNING id, sweep_id, \
+             (SELECT spec_json FROM run_specs WHERE spec_hash = runs.spec_hash), attempts",
         )
         .bind(&token)
         .bind(expires)
@@ -704,7 +735,8 @@ impl Store {
     /// The run and its spec under a current lease.
     pub async fn lease_run(&self, lease: &str) -> Result<(i64, String)> {
         let row = sqlx::query(
-            "SELECT id, spec_json FROM runs WHERE lease_token = ? AND state = 'leased'",
+            "SELECT r.id, sp.spec_json FROM runs r JOIN run_specs sp ON sp.spec_hash = r.spec_hash \
+             WHERE r.lease_token = ? AND r.state = 'leased'",
         )
         .bind(lease)
         .fetch_optional(&self.pool)
