@@ -8,7 +8,7 @@ use demsweep::spec::RunSpec;
 fn bench(c: &mut Criterion) {
     let spec = RunSpec::from_toml(include_str!("../jobs/tiny.toml")).expect("tiny spec");
     let mut world = BedBuilder::new(&spec).build().world;
-    let n = world.grains.len() as u64;
+    let n = world.grains().len() as u64;
     let mut group = c.benchmark_group("settled_bed");
     group.throughput(Throughput::Elements(n));
     group.bench_function("force_pass", |b| b.iter(|| world.evaluate_forces()));

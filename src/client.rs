@@ -293,6 +293,37 @@ pub async fn k_mu_table(client: &ApiClient, sweep: i64, format: &str) -> Result<
         .await
 }
 
+/// A run as the server serves it: its view (state, fit, `run.json`), its spec, its curve.
+pub struct ServedRun {
+    pub run: RunView,
+    pub spec: crate::spec::RunSpec,
+    pub curve: crate::curve::Curve,
+}
+
+/// Run `id` with its spec and curve (`GET /runs/{id}` and `/runs/{id}/curve`); the run must be
+/// done.
+pub async fn served_run(client: &ApiClient, id: i64) -> Result<ServedRun> {
+    let run = client.run(id).await?;
+    if run.state != RunState::Done {
+        return Err(ClientError::Input(format!(
+            "run {id} is {}, not done: it has no curve yet",
+            run.state.as_str()
+        )));
+    }
+    let raw = run
+        .spec
+        .clone()
+        .ok_or_else(|| ClientError::Decode(format!("run {id} came without its spec")))?;
+    let spec = crate::spec::RunSpec::from_raw(raw)
+        .map_err(|e| ClientError::Decode(format!("run {id} spec: {e}")))?;
+    let csv = client
+        .get_text(&format!("/api/v1/runs/{id}/curve"), "text/csv")
+        .await?;
+    let curve = crate::curve::Curve::from_csv(&csv)
+        .map_err(|e| ClientError::Decode(format!("run {id} curve: {e}")))?;
+    Ok(ServedRun { run, spec, curve })
+}
+
 /// Everything `demsweep report --sweep ID` draws: the sweep's finished runs with their specs,
 /// curves and fits.
 pub async fn sweep_report_data(
@@ -315,17 +346,7 @@ pub async fn sweep_report_data(
     let mut runs = Vec::new();
     for item in items {
         let id = item.id;
-        let run = client.run(id).await?;
-        let raw = run
-            .spec
-            .ok_or_else(|| ClientError::Decode(format!("run {id} came without its spec")))?;
-        let spec = crate::spec::RunSpec::from_raw(raw)
-            .map_err(|e| ClientError::Decode(format!("run {id} spec: {e}")))?;
-        let csv = client
-            .get_text(&format!("/api/v1/runs/{id}/curve"), "text/csv")
-            .await?;
-        let curve = crate::curve::Curve::from_csv(&csv)
-            .map_err(|e| ClientError::Decode(format!("run {id} curve: {e}")))?;
+        let ServedRun { run, spec, curve } = served_run(client, id).await?;
         let fit = run.fit.as_ref().and_then(|f| f.fit()).cloned();
         let label = if run.params.is_empty() {
             format!("run {id}")

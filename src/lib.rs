@@ -15,6 +15,7 @@ pub mod client;
 pub mod curve;
 pub mod dem;
 pub mod demo;
+pub mod dotted;
 pub mod export;
 pub mod protocol;
 pub mod report;

@@ -384,6 +384,17 @@ pub enum TableFormat {
     Csv,
 }
 
+impl From<TableFormat> for crate::analysis::table::Format {
+    fn from(f: TableFormat) -> Self {
+        use crate::analysis::table::Format;
+        match f {
+            TableFormat::Json => Format::Json,
+            TableFormat::Md => Format::Md,
+            TableFormat::Csv => Format::Csv,
+        }
+    }
+}
+
 /// `GET /tables/k-mu` parameters.
 #[derive(Debug, Clone, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]

@@ -271,6 +271,22 @@ pub struct RunOutcome {
     pub resumed: bool,
 }
 
+impl RunOutcome {
+    /// The run record (`run.json`, the worker's completion) of this outcome, run on `threads`
+    /// threads on a bed from `bed_source` that took `bed_wall_s` s to prepare here.
+    pub fn record(&self, threads: usize, bed_source: BedSource, bed_wall_s: f64) -> RunRecord {
+        RunRecord {
+            metrics: self.metrics.clone(),
+            wall_s: self.wall_s,
+            particle_steps_per_s: self.particle_steps_per_s,
+            threads,
+            bed_source,
+            bed_wall_s,
+            resumed: self.resumed,
+        }
+    }
+}
+
 /// Runs a penetration on `bed` to the end, calling `observe` between chunks.
 pub fn run_penetration(
     spec: &RunSpec,

@@ -204,7 +204,8 @@ impl SweepSpec {
             for (i, v) in values.iter().enumerate() {
                 let field = format!("grid.\"{key}\"[{i}]");
                 let mut doc = self.base.clone();
-                set_paths(&mut doc, key, v).map_err(|rule| SweepError::new(&field, rule))?;
+                crate::dotted::set_paths(&mut doc, key, v)
+                    .map_err(|rule| SweepError::new(&field, rule))?;
                 let raw = raw_from_value(&doc, |p| format!("{field} ({p})"))?;
                 if let Err(e) = RunSpec::from_raw(raw) {
                     if e.field().is_some_and(|f| key.split('+').any(|p| p == f)) {
@@ -228,7 +229,7 @@ impl SweepSpec {
             let mut params = BTreeMap::new();
             for (k, key) in keys.iter().enumerate() {
                 let v = self.grid[*key][choice[k]].clone();
-                set_paths(&mut doc, key, &v)
+                crate::dotted::set_paths(&mut doc, key, &v)
                     .map_err(|rule| SweepError::new(format!("grid.\"{key}\""), rule))?;
                 params.insert((*key).clone(), v);
             }
@@ -280,34 +281,6 @@ fn raw_from_value(doc: &Value, name: impl Fn(&str) -> String) -> Result<RawRunSp
         }
         SweepError::new(name(&path), rule)
     })
-}
-
-/// Sets every dotted path of a grid key (`a.b` or `a.b+c.d`) to `value`.
-fn set_paths(doc: &mut Value, key: &str, value: &Value) -> Result<(), String> {
-    key.split('+')
-        .try_for_each(|path| set_path(doc, path, value.clone()))
-}
-
-/// Sets `doc[a][b]… = value` for the dotted `path`, creating tables on the way.
-fn set_path(doc: &mut Value, path: &str, value: Value) -> Result<(), String> {
-    let mut cur = doc;
-    let parts: Vec<&str> = path.split('.').collect();
-    for (i, part) in parts.iter().enumerate() {
-        let Value::Object(map) = cur else {
-            return Err(format!(
-                "`{}` is not a table, cannot hold `{part}`",
-                parts[..i].join(".")
-            ));
-        };
-        if i + 1 == parts.len() {
-            map.insert((*part).to_string(), value);
-            return Ok(());
-        }
-        cur = map
-            .entry((*part).to_string())
-            .or_insert_with(|| Value::Object(Map::new()));
-    }
-    Ok(())
 }
 
 #[cfg(test)]

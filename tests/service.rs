@@ -414,6 +414,42 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
         ));
         assert!(csv.lines().count() > 10);
     }
+    // A served run as a local run folder: `fit` and `table` read it, with the server's fit.
+    let served = runs
+        .iter()
+        .find(|r| r["fit"]["slope"].is_number())
+        .expect("a run with a fit");
+    let folder = srv.dir.join("fetched");
+    cli(&[
+        "fetch",
+        &served["id"].to_string(),
+        "--out",
+        folder.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        std::fs::read_to_string(folder.join("curve.csv")).unwrap(),
+        srv.curve_csv(served["id"].as_i64().unwrap())
+    );
+    let local: Value =
+        serde_json::from_str(&std::fs::read_to_string(folder.join("fit.json")).unwrap()).unwrap();
+    assert_eq!(
+        local, served["fit"],
+        "the fetched run's fit is the server's"
+    );
+    let refit = cli(&[
+        "fit",
+        folder.join("curve.csv").to_str().unwrap(),
+        "--spec",
+        folder.to_str().unwrap(),
+    ]);
+    let refit: Value = serde_json::from_str(&refit).unwrap();
+    assert_eq!(refit["slope"], served["fit"]["slope"], "{refit}");
+    let table = cli(&["table", "k-mu", folder.to_str().unwrap(), "--format", "csv"]);
+    assert_eq!(
+        table.lines().count(),
+        2,
+        "one row from the fetched folder: {table}"
+    );
     // Parameter filters on the run list.
     let one = srv.get(&format!("/api/v1/runs?sweep={id}&material.friction_pp=0.6"));
     assert_eq!(one["total"], 1, "{one}");

@@ -882,7 +882,7 @@ async fn filtered_runs(
     let rows = st.store.list_runs(sweep, state).await?;
     // Remaining keys filter on the run's full spec, by dotted path; a path that is no
     // run's spec field (nor a default one) is refused: a typo once returned nothing, silently.
-    let mut known: std::collections::BTreeSet<String> = crate::analysis::table::flatten_params(
+    let mut known: std::collections::BTreeSet<String> = crate::dotted::flatten(
         &RawRunSpec::default()
             .to_full_value()
             .map_err(StoreError::from)?,
@@ -892,9 +892,7 @@ async fn filtered_runs(
     let mut kept = Vec::new();
     for r in rows {
         let spec: RawRunSpec = serde_json::from_str(&r.spec_json).map_err(StoreError::from)?;
-        let flat = crate::analysis::table::flatten_params(
-            &spec.to_full_value().map_err(StoreError::from)?,
-        );
+        let flat = crate::dotted::flatten(&spec.to_full_value().map_err(StoreError::from)?);
         let ok = q
             .iter()
             .all(|(k, want)| flat.get(k).is_some_and(|v| matches(v, want)));
@@ -984,17 +982,20 @@ fn table_format(format: Option<TableFormat>, headers: &HeaderMap) -> TableFormat
     }
 }
 
-fn render<T: serde::Serialize>(
+/// A table in the asked format, with its content type: the analysis' one renderer per format.
+fn render(
     format: TableFormat,
-    md: impl FnOnce() -> String,
-    csv: impl FnOnce() -> String,
-    json: &T,
+    table: Result<String, crate::analysis::AnalysisError>,
 ) -> ApiResult<Response> {
-    Ok(match format {
-        TableFormat::Md => text("text/markdown", md()),
-        TableFormat::Csv => text("text/csv", csv()),
-        TableFormat::Json => Json(json).into_response(),
-    })
+    let body = table.map_err(|e| ApiError::Internal(e.to_string()))?;
+    Ok(text(
+        match format {
+            TableFormat::Md => "text/markdown",
+            TableFormat::Csv => "text/csv",
+            TableFormat::Json => "application/json",
+        },
+        body,
+    ))
 }
 
 /// K(μ) with Eq. 10 fitted on both branches (README "Fitting curves").
@@ -1010,7 +1011,7 @@ async fn table_k_mu(
     let format = table_format(q.format, &headers);
     let runs = summaries(&st, q.sweep).await?;
     let table = k_mu_table(&runs);
-    render(format, || table.to_markdown(), || table.to_csv(), &table)
+    render(format, table.render(format.into()))
 }
 
 /// K and h0 against any swept field.
@@ -1026,7 +1027,7 @@ async fn table_field(
     let format = table_format(q.format, &headers);
     let runs = summaries(&st, q.sweep).await?;
     let table = field_table(&runs, &q.field);
-    render(format, || table.to_markdown(), || table.to_csv(), &table)
+    render(format, table.render(format.into()))
 }
 
 // ------------------------------------------------------------------------ workers

@@ -24,12 +24,13 @@
 //! and surface), so wall layering does not bias it; the report also gives the fill height and
 //! the share of the weight that the side walls carry (Janssen).
 
+use super::contact::Laws;
 use super::front::{advancing_front, FrontBox};
 use super::grains::Grains;
 use super::neighbors::{Period, Wall};
 use super::packing::Packing;
 use super::vec3::Vec3;
-use super::world::{Laws, World};
+use super::world::World;
 use super::{laws, time_step, GRAVITY, SOLVER_VERSION};
 use crate::spec::{sha256_hex, Friction, Lateral, PackingMode, Preparation, RunSpec};
 use serde::{Deserialize, Serialize};

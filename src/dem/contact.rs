@@ -81,6 +81,14 @@ pub struct ContactLaw {
     pub friction: f64,
 }
 
+/// The three kinds of contact and their laws.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Laws {
+    pub grain: ContactLaw,
+    pub wall: ContactLaw,
+    pub intruder: ContactLaw,
+}
+
 impl ContactLaw {
     /// A law from the material constants: E (Pa), ν, β (≤ 0) and μ.
     pub fn new(youngs_modulus: f64, poisson_ratio: f64, beta: f64, friction: f64) -> Self {
@@ -378,9 +386,10 @@ mod tests {
 #[cfg(test)]
 mod validation {
     use super::*;
+    use crate::dem::contact::Laws;
     use crate::dem::grains::Grains;
     use crate::dem::neighbors::Wall;
-    use crate::dem::world::{Laws, World};
+    use crate::dem::world::World;
 
     const E: f64 = 48.8e6;
     const NU: f64 = 0.3;

@@ -12,7 +12,9 @@
 //! ```
 
 pub mod bed;
+pub mod bench;
 pub mod contact;
+pub(crate) mod force_pass;
 pub mod front;
 pub mod grains;
 pub mod intruder;
@@ -20,15 +22,14 @@ pub mod lanes;
 pub mod neighbors;
 pub mod packing;
 pub mod penetration;
-pub mod sweep;
 #[cfg(test)]
 pub mod testbed;
 pub mod vec3;
 pub mod world;
 
 use crate::spec::{Damping, RunSpec};
+use contact::Laws;
 use contact::{beta_exact, beta_liggghts, restitution_of_beta, ContactLaw};
-use world::Laws;
 
 /// Version of the solver's physics and protocol. Results and cached beds carry it; bump it
 /// whenever a change can alter a curve.

@@ -164,50 +164,50 @@ pub struct BodyOut {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PairList {
     /// Row starts, one per grain plus one.
-    pub offsets: Vec<u32>,
+    pub(crate) offsets: Vec<u32>,
     /// Upper partner of each pair, ascending within a row.
-    pub partner: Vec<u32>,
+    pub(crate) partner: Vec<u32>,
     /// Tangential spring ξ of each pair (i's against j), m; zero when open.
-    pub history: Vec<Vec3>,
+    pub(crate) history: Vec<Vec3>,
     /// With periodic sides, each pair's image code (see [`Period::image_code`]); empty
     /// without.
-    pub image: Vec<u8>,
+    pub(crate) image: Vec<u8>,
     /// Reverse index (derived from `partner`, rebuilt on load): for grain j, its slots
     /// `rev_offsets[j]..rev_offsets[j + 1]` of `out` are the pairs where it is the upper
     /// partner, ascending.
     #[serde(skip)]
-    pub rev_offsets: Vec<u32>,
+    pub(crate) rev_offsets: Vec<u32>,
     /// Reverse index: the slot of each pair in `out` (a permutation of 0..len).
     #[serde(skip)]
-    pub rev_slot: Vec<u32>,
+    pub(crate) rev_slot: Vec<u32>,
     /// Scratch of the force pass (not part of the state), in reverse order: pair p's result
     /// is `out[rev_slot[p]]`, so that each grain gathers its upper-partner pairs from one
     /// contiguous run.
     #[serde(skip)]
-    pub out: Vec<PairOut>,
+    pub(crate) out: Vec<PairOut>,
     /// Scratch of the force pass: whether each pair may hold a force or a spring (it touched
     /// in the last pass, or has a spring); `false` promises a zero `out` and `history` slot.
     #[serde(skip)]
-    pub touched: Vec<bool>,
+    pub(crate) touched: Vec<bool>,
     /// Scratch of the force pass: per grain, the summed force of its own row's contacts, N.
     #[serde(skip)]
-    pub row_force: Vec<Vec3>,
+    pub(crate) row_force: Vec<Vec3>,
     /// Scratch of the force pass: per grain, the summed n × F_t of its own row, N.
     #[serde(skip)]
-    pub row_cross: Vec<Vec3>,
+    pub(crate) row_cross: Vec<Vec3>,
     /// Scratch of the force pass: per grain, gravity minus the forces of the pairs where it
     /// is the upper partner, summed as the rows go, N.
     #[serde(skip)]
-    pub run_force: Vec<Vec3>,
+    pub(crate) run_force: Vec<Vec3>,
     /// Scratch of the force pass: per grain, the running sum of those pairs' n × F_t, N.
     #[serde(skip)]
-    pub run_cross: Vec<Vec3>,
+    pub(crate) run_cross: Vec<Vec3>,
     /// The largest j − i of a listed pair (i, j) (derived).
     #[serde(skip)]
-    pub reach: usize,
+    pub(crate) reach: usize,
     /// Each pair's equivalent radius and mass (derived).
     #[serde(skip)]
-    pub equivalents: Vec<PairEquivalents>,
+    pub(crate) equivalents: Vec<PairEquivalents>,
 }
 
 impl PairList {
@@ -664,7 +664,8 @@ pub fn rebuild(
 mod tests {
     use super::*;
     use crate::dem::contact::ContactLaw;
-    use crate::dem::world::{Laws, World};
+    use crate::dem::contact::Laws;
+    use crate::dem::world::World;
 
     /// A period of 1/16 m over [−1/32, 1/32): dyadic, so the positions below and their
     /// differences are exact in floating point.

@@ -14,27 +14,19 @@
 //! the thread count or on scheduling, so the trajectory is the same to the bit on 1 or 16
 //! threads.
 
-use super::contact::ContactLaw;
+pub use super::contact::Laws;
+use super::force_pass::{
+    half_kick, run_force_pass, PairOutSlots, PassCtx, PassSlots, SharedState, Split,
+};
 use super::grains::Grains;
 use super::intruder::{Face, Intruder};
 use super::neighbors::{rebuild, BodyList, BodyOut, PairList, Period, Wall, INTRUDER};
-use super::sweep::{
-    force_sweep, half_kick, PairOutSlots, SharedState, Split, SweepCtx, SweepSlots,
-};
 use super::vec3::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Grains per parallel task in the per-grain passes.
 const GRAIN_CHUNK: usize = 1024;
-
-/// The three kinds of contact and their laws.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Laws {
-    pub grain: ContactLaw,
-    pub wall: ContactLaw,
-    pub intruder: ContactLaw,
-}
 
 /// The forces the grains exert on the intruder in one step (docs/model.md, "Faces of the intruder"), N.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -60,7 +52,7 @@ pub struct IntruderLoad {
 /// A DEM system: grains, fixed walls, an optional intruder, and the contact lists.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct World {
-    pub grains: Grains,
+    pub(crate) grains: Grains,
     pub walls: Vec<Wall>,
     /// Periodic side boundaries (x and y wrap), if any.
     pub period: Option<Period>,
@@ -68,10 +60,10 @@ pub struct World {
     /// Gravitational acceleration, m/s².
     pub gravity: Vec3,
     /// Time step, s.
-    pub dt: f64,
-    pub laws: Laws,
+    pub(crate) dt: f64,
+    pub(crate) laws: Laws,
     /// Verlet skin, m.
-    pub skin: f64,
+    pub(crate) skin: f64,
     /// Steps taken.
     pub steps: u64,
     /// Neighbour-list rebuilds so far.
@@ -257,6 +249,35 @@ impl World {
         out
     }
 
+    /// The grains (positions, velocities, radii… as flat arrays).
+    pub fn grains(&self) -> &Grains {
+        &self.grains
+    }
+
+    /// Time step, s.
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    /// The contact laws of the three kinds of contact.
+    pub fn laws(&self) -> &Laws {
+        &self.laws
+    }
+
+    /// Verlet skin, m (change it with [`World::set_skin`], which rebuilds the lists).
+    pub fn skin(&self) -> f64 {
+        self.skin
+    }
+
+    /// Sets the Verlet skin, m, and rebuilds the neighbour lists with it (lists built with
+    /// another skin would miss pairs or carry too many).
+    pub fn set_skin(&mut self, skin: f64) {
+        if self.skin != skin {
+            self.skin = skin;
+            self.rebuild_lists();
+        }
+    }
+
     /// Rebuilds the neighbour lists now (they are otherwise rebuilt when a grain has moved
     /// half the skin); grains are re-sorted and the contact history carried over.
     pub fn rebuild_now(&mut self) {
@@ -372,7 +393,7 @@ impl World {
         let g = &mut self.grains;
         let n = g.len();
         let pairs = &mut self.pairs;
-        let ctx = SweepCtx {
+        let ctx = PassCtx {
             offsets: &pairs.offsets,
             partner: &pairs.partner,
             image: &pairs.image,
@@ -398,7 +419,7 @@ impl World {
             kick,
             next,
         };
-        let slots = SweepSlots {
+        let slots = PassSlots {
             history: &mut pairs.history,
             touched: &mut pairs.touched,
             row_force: &mut pairs.row_force,
@@ -411,7 +432,7 @@ impl World {
             body_history: &mut self.bodies.history,
         };
         // SAFETY: the lists are as `rebuild` or `restore_scratch` derived them.
-        let max_disp2 = unsafe { force_sweep(&ctx, n, slots, &mut self.split) };
+        let max_disp2 = unsafe { run_force_pass(&ctx, n, slots, &mut self.split) };
         self.load = intruder_load(&self.bodies);
         max_disp2
     }
@@ -490,7 +511,7 @@ mod tests {
     #[test]
     fn any_number_of_ranges_gives_the_same_bits() {
         use crate::dem::bed::BedBuilder;
-        use crate::dem::sweep::parallel_ranges;
+        use crate::dem::force_pass::parallel_ranges;
         let spec = crate::spec::RunSpec::from_toml(
             "[bed]\nwidth = 0.090\nlength = 0.025\nheight = 0.016\nseed = 5\n\
              [intruder]\nradius = 0.0045\nheight = 0.006\nvelocity = 0.1\n",

@@ -10,6 +10,7 @@ use super::plots::{
     k_mu_svg, lateral_svg, plot_k_mu, plot_lateral, plot_series, series_svg, Axes, Series,
 };
 use super::ReportError;
+use crate::analysis::table::render::html_escape;
 use crate::analysis::{k_mu_table, Basis, CurveFit, Normalisation, RunSummary};
 use crate::curve::Curve;
 use crate::spec::RunSpec;
@@ -50,12 +51,6 @@ fn io(path: &Path, e: std::io::Error) -> ReportError {
         path: path.to_path_buf(),
         message: e.to_string(),
     }
-}
-
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
 }
 
 /// Writes the report of `data` into `out` (created if needed).
@@ -141,7 +136,7 @@ pub fn write_sweep_report(out: &Path, data: &SweepData) -> Result<ReportFiles, R
     let table = k_mu_table(&summaries);
     let k_mu_markdown = table.to_markdown();
     std::fs::write(out.join("k_mu.md"), &k_mu_markdown).map_err(|e| io(out, e))?;
-    std::fs::write(out.join("k_mu.csv"), table.to_csv()).map_err(|e| io(out, e))?;
+    std::fs::write(out.join("k_mu.csv"), table.to_csv()?).map_err(|e| io(out, e))?;
     for basis in [Basis::Bulk, Basis::Material] {
         if let Ok(svg) = k_mu_svg(&table, basis) {
             for ext in ["svg", "png"] {
@@ -163,19 +158,19 @@ pub fn write_sweep_report(out: &Path, data: &SweepData) -> Result<ReportFiles, R
          figure{{margin:2em 0}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 6px}}</style></head><body>\n\
          <h1>Sweep {id}: {name}</h1>\n<p>{n} finished runs. Units: SI (forces in N, depths in m unless the axis says mm).</p>\n",
         id = data.id,
-        name = escape(&data.name),
+        name = html_escape(&data.name),
         n = data.runs.len()
     );
-    html.push_str("<h2>K(μ)</h2>\n<pre>");
-    html.push_str(&escape(&k_mu_markdown));
-    html.push_str("</pre>\n<h2>Runs</h2>\n<table><tr><th>run</th><th>grid point</th><th>h0/R̃</th><th>k</th><th>K = lg k</th><th>K (bulk)</th><th>R² (2nd segment)</th></tr>\n");
+    html.push_str("<h2>K(μ)</h2>\n");
+    html.push_str(&table.to_html());
+    html.push_str("<h2>Runs</h2>\n<table><tr><th>run</th><th>grid point</th><th>h0/R̃</th><th>k</th><th>K = lg k</th><th>K (bulk)</th><th>R² (2nd segment)</th></tr>\n");
     for r in &data.runs {
         let cell = |v: Option<f64>| v.map_or("–".to_string(), |x| format!("{x:.3}"));
         let f = r.fit.as_ref();
         html.push_str(&format!(
             "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
             r.id,
-            escape(&r.label),
+            html_escape(&r.label),
             cell(f.map(|f| f.h0_over_r)),
             cell(f.map(|f| f.slope)),
             cell(f.and_then(|f| f.k_lg)),
@@ -187,7 +182,7 @@ pub fn write_sweep_report(out: &Path, data: &SweepData) -> Result<ReportFiles, R
     for (title, svg) in &sections {
         html.push_str(&format!(
             "<figure><figcaption>{}</figcaption>\n{}\n</figure>\n",
-            escape(title),
+            html_escape(title),
             svg
         ));
     }

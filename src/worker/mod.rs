@@ -10,7 +10,7 @@
 use crate::client::{ApiClient, ClientError};
 use crate::dem::penetration::Progress;
 use crate::protocol::{self, ClaimRequest, CompleteRequest, HeartbeatAction, Lease};
-use crate::runner::{run_penetration, BedCache, Control, RunError, RunOptions, RunRecord};
+use crate::runner::{run_penetration, BedCache, Control, RunError, RunOptions};
 use crate::spec::RunSpec;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -271,15 +271,7 @@ async fn run_lease(s: &Arc<Shared>, slot: usize, lease: Lease) {
     }
     match result {
         Some(Ok((outcome, parts))) => {
-            let record = RunRecord {
-                metrics: outcome.metrics,
-                wall_s: outcome.wall_s,
-                particle_steps_per_s: outcome.particle_steps_per_s,
-                threads: s.cfg.threads,
-                bed_source: parts.bed_source,
-                bed_wall_s: parts.bed_wall_s,
-                resumed: outcome.resumed,
-            };
+            let record = outcome.record(s.cfg.threads, parts.bed_source, parts.bed_wall_s);
             let body = CompleteRequest {
                 curve_csv: outcome.curve.to_csv(),
                 record,

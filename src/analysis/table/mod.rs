@@ -12,27 +12,32 @@
 //!   on the bulk basis (ρ_bulk = φ ρ, the paper's likely convention), each labelled.
 //!
 //! Tables are built from linear-model fits only (`slope` = k); runs fitted with another model
-//! are skipped and counted. Renderers: markdown, CSV (units in the headers), JSON.
+//! are skipped and counted.
+//!
+//! Three rooms: this file groups runs into series and rows ([`field_table`], [`k_mu_table`]);
+//! [`eq10`] fits and evaluates the paper's Eq. 10; [`render`] writes a table as markdown,
+//! CSV (units in the headers, through the `csv` crate) or JSON, one renderer per format for
+//! the CLI, the API and the report alike ([`FieldTable::render`], [`KMuTable::render`]).
 
 use super::fit::{CurveFit, FitModel};
-use super::stats::{fit_line, Summary};
-use super::{lg, AnalysisError};
+use super::stats::Summary;
+use super::AnalysisError;
 use crate::spec::RunSpec;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::collections::BTreeMap;
-use std::fmt::Write as _;
+
+pub mod eq10;
+pub mod render;
+
+use eq10::fit_eq10;
+pub use eq10::{paper_k, paper_k_lg, Branch, Eq10Fit, BRANCH_MU, PAPER_EQ10_HIGH, PAPER_EQ10_LOW};
+pub use render::{field_unit, Format};
 
 /// The grain–grain friction field of the run spec.
 pub const FRICTION_FIELD: &str = "material.friction_pp";
 /// The packing seed: replicates, never a grouping key.
 pub const SEED_FIELD: &str = "bed.seed";
-/// Eq. 10 branch boundary in μ.
-pub const BRANCH_MU: f64 = 0.5;
-/// The paper's Eq. 10 (a, b) for μ < 0.5.
-pub const PAPER_EQ10_LOW: (f64, f64) = (3.3, 41.0);
-/// The paper's Eq. 10 (a, b) for μ ≥ 0.5.
-pub const PAPER_EQ10_HIGH: (f64, f64) = (22.3, 3.2);
 
 /// One run as the tables see it: its parameters as a flat map of dotted field → value
 /// (e.g. `"material.friction_pp": 0.3`) and its fit (`None` when the fit failed).
@@ -40,30 +45,6 @@ pub const PAPER_EQ10_HIGH: (f64, f64) = (22.3, 3.2);
 pub struct RunSummary {
     pub params: BTreeMap<String, Value>,
     pub fit: Option<CurveFit>,
-}
-
-/// Flattens nested JSON objects into dotted keys; arrays and scalars are leaves.
-pub fn flatten_params(value: &Value) -> BTreeMap<String, Value> {
-    fn walk(prefix: &str, v: &Value, out: &mut BTreeMap<String, Value>) {
-        match v {
-            Value::Object(map) => {
-                for (k, child) in map {
-                    let key = if prefix.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{prefix}.{k}")
-                    };
-                    walk(&key, child, out);
-                }
-            }
-            leaf => {
-                out.insert(prefix.to_string(), leaf.clone());
-            }
-        }
-    }
-    let mut out = BTreeMap::new();
-    walk("", value, &mut out);
-    out
 }
 
 impl RunSummary {
@@ -77,7 +58,7 @@ impl RunSummary {
             .raw()
             .to_full_value()
             .map_err(|e| AnalysisError::Serialise(e.to_string()))?;
-        Ok(RunSummary::new(flatten_params(&v), fit))
+        Ok(RunSummary::new(crate::dotted::flatten(&v), fit))
     }
 
     /// μ_pp of the run, when present and numeric.
@@ -179,87 +160,6 @@ impl Basis {
             Basis::Material => "material (ρ)",
             Basis::Bulk => "bulk (ρ_bulk = φρ)",
         }
-    }
-}
-
-/// The two branches of Eq. 10.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Branch {
-    /// μ < 0.5.
-    Low,
-    /// μ ≥ 0.5.
-    High,
-}
-
-impl Branch {
-    pub fn of(mu: f64) -> Branch {
-        if mu < BRANCH_MU {
-            Branch::Low
-        } else {
-            Branch::High
-        }
-    }
-
-    pub fn label(self) -> &'static str {
-        match self {
-            Branch::Low => "μ < 0.5",
-            Branch::High => "μ ≥ 0.5",
-        }
-    }
-
-    /// The paper's (a, b) on this branch.
-    pub fn paper(self) -> (f64, f64) {
-        match self {
-            Branch::Low => PAPER_EQ10_LOW,
-            Branch::High => PAPER_EQ10_HIGH,
-        }
-    }
-}
-
-/// The paper's k(μ) = a + b μ (Eq. 10, branch by μ).
-pub fn paper_k(mu: f64) -> f64 {
-    let (a, b) = Branch::of(mu).paper();
-    a + b * mu
-}
-
-/// The paper's K(μ) = lg(a + b μ).
-pub fn paper_k_lg(mu: f64) -> f64 {
-    lg(paper_k(mu))
-}
-
-/// One branch of Eq. 10 fitted on one basis: k = a + b μ.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Eq10Fit {
-    pub basis: Basis,
-    pub branch: Branch,
-    /// "μ < 0.5" or "μ ≥ 0.5".
-    pub range: String,
-    /// Fitted runs on the branch (points of the least squares).
-    pub n_runs: usize,
-    /// Distinct μ among them.
-    pub n_mu: usize,
-    pub a: Option<f64>,
-    pub a_stderr: Option<f64>,
-    pub b: Option<f64>,
-    pub b_stderr: Option<f64>,
-    /// R² of k on μ.
-    pub r2: Option<f64>,
-    pub paper_a: f64,
-    pub paper_b: f64,
-    /// Why a, b are missing.
-    pub reason: Option<String>,
-}
-
-impl Eq10Fit {
-    /// Fitted k at μ, when fitted.
-    pub fn k(&self, mu: f64) -> Option<f64> {
-        Some(self.a? + self.b? * mu)
-    }
-
-    /// Fitted K = lg k at μ, when fitted and k > 0.
-    pub fn k_lg(&self, mu: f64) -> Option<f64> {
-        self.k(mu).filter(|k| *k > 0.0).map(lg)
     }
 }
 
@@ -435,52 +335,6 @@ pub fn field_table(runs: &[RunSummary], field: &str) -> FieldTable {
     }
 }
 
-/// Least squares of k = a + b μ over the (μ, k) points of one branch.
-fn fit_eq10(basis: Basis, branch: Branch, points: &[(f64, f64)]) -> Eq10Fit {
-    let (paper_a, paper_b) = branch.paper();
-    let mut mus: Vec<f64> = points.iter().map(|p| p.0).collect();
-    mus.sort_by(f64::total_cmp);
-    mus.dedup();
-    let mut out = Eq10Fit {
-        basis,
-        branch,
-        range: branch.label().to_string(),
-        n_runs: points.len(),
-        n_mu: mus.len(),
-        a: None,
-        a_stderr: None,
-        b: None,
-        b_stderr: None,
-        r2: None,
-        paper_a,
-        paper_b,
-        reason: None,
-    };
-    if mus.len() < 2 {
-        out.reason = Some(format!(
-            "needs fitted runs at 2 or more values of μ on the branch, has {}",
-            mus.len()
-        ));
-        return out;
-    }
-    let u: Vec<f64> = points.iter().map(|p| p.0).collect();
-    let v: Vec<f64> = points.iter().map(|p| p.1).collect();
-    match fit_line(&u, &v) {
-        Some(line) => {
-            out.a = Some(line.intercept);
-            out.a_stderr = line.intercept_stderr;
-            out.b = Some(line.slope);
-            out.b_stderr = line.slope_stderr;
-            out.r2 = line.r2;
-            if line.slope_stderr.is_none() {
-                out.reason = Some("standard errors need 3 or more runs".into());
-            }
-        }
-        None => out.reason = Some("the μ values are degenerate".into()),
-    }
-    out
-}
-
 /// The K(μ) table: `field_table` over `material.friction_pp` plus Eq. 10 per branch and
 /// basis. Rows whose μ is not a number are skipped.
 pub fn k_mu_table(runs: &[RunSummary]) -> KMuTable {
@@ -548,316 +402,6 @@ pub fn k_mu_table(runs: &[RunSummary]) -> KMuTable {
         n_runs: runs.len(),
         n_skipped: skipped.len(),
         skipped,
-    }
-}
-
-// ---------------------------------------------------------------------------------------
-// Renderers
-// ---------------------------------------------------------------------------------------
-
-/// Unit of a run-spec field, for CSV headers ("1" for dimensionless, "" for text/ids).
-pub fn field_unit(field: &str) -> &'static str {
-    // a joined key (`bed.width+bed.length`) has the unit of its first path
-    match field.split('+').next().unwrap_or(field) {
-        "bed.width" | "bed.length" | "bed.height" | "bed.d_min" | "bed.d_max" => "m",
-        "intruder.radius" | "intruder.height" | "solver.sample_travel" | "solver.skin" => "m",
-        "intruder.velocity" => "m/s",
-        "material.density" => "kg/m^3",
-        "material.youngs_modulus" => "Pa",
-        "material.poisson_ratio"
-        | "material.restitution"
-        | "material.friction_pp"
-        | "material.friction_pw"
-        | "intruder.friction"
-        | "intruder.aspect"
-        | "solver.time_step_factor" => "1",
-        _ => "",
-    }
-}
-
-fn header_with_unit(name: &str, unit: &str) -> String {
-    if unit.is_empty() {
-        name.to_string()
-    } else {
-        format!("{name} [{unit}]")
-    }
-}
-
-fn num(x: Option<f64>) -> String {
-    x.map_or_else(String::new, |v| format!("{v}"))
-}
-
-fn pm(s: &Summary, digits: usize) -> String {
-    match (s.mean, s.std) {
-        (Some(m), Some(sd)) => format!("{m:.digits$} ± {sd:.digits$}"),
-        (Some(m), None) => format!("{m:.digits$}"),
-        _ => "—".to_string(),
-    }
-}
-
-fn pm_opt(x: Option<f64>, se: Option<f64>, digits: usize) -> String {
-    match (x, se) {
-        (Some(v), Some(e)) => format!("{v:.digits$} ± {e:.digits$}"),
-        (Some(v), None) => format!("{v:.digits$}"),
-        _ => "—".to_string(),
-    }
-}
-
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
-}
-
-fn csv_line(fields: &[String]) -> String {
-    let mut line = fields
-        .iter()
-        .map(|f| csv_field(f))
-        .collect::<Vec<_>>()
-        .join(",");
-    line.push('\n');
-    line
-}
-
-const STATS_CSV_HEADERS: [&str; 15] = [
-    "k_mean [1]",
-    "k_std [1]",
-    "k_bulk_mean [1]",
-    "k_bulk_std [1]",
-    "K_mean [1]",
-    "K_std [1]",
-    "K_bulk_mean [1]",
-    "K_bulk_std [1]",
-    "h0_over_r_mean [1]",
-    "h0_over_r_std [1]",
-    "h0_over_d_mean [1]",
-    "h0_over_d_std [1]",
-    "n_runs",
-    "n_fitted",
-    "n_h0_at_bound",
-];
-
-fn stats_csv(s: &GroupStats) -> Vec<String> {
-    let mut v = Vec::new();
-    for summary in [
-        &s.k,
-        &s.k_bulk,
-        &s.k_lg,
-        &s.k_lg_bulk,
-        &s.h0_over_r,
-        &s.h0_over_d,
-    ] {
-        v.push(num(summary.mean));
-        v.push(num(summary.std));
-    }
-    v.push(s.n_runs.to_string());
-    v.push(s.n_fitted.to_string());
-    v.push(s.n_h0_at_bound.to_string());
-    v
-}
-
-const STATS_MD_HEADER: &str =
-    "| runs | fitted | h0 at bound | k | k_bulk | K = lg k | K_bulk | h0/R̃ | h0/d |";
-
-fn stats_md(s: &GroupStats) -> String {
-    format!(
-        "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-        s.n_runs,
-        s.n_fitted,
-        s.n_h0_at_bound,
-        pm(&s.k, 2),
-        pm(&s.k_bulk, 2),
-        pm(&s.k_lg, 3),
-        pm(&s.k_lg_bulk, 3),
-        pm(&s.h0_over_r, 3),
-        pm(&s.h0_over_d, 2),
-    )
-}
-
-fn to_json_string<T: Serialize>(value: &T) -> Result<String, AnalysisError> {
-    serde_json::to_string_pretty(value).map_err(|e| AnalysisError::Serialise(e.to_string()))
-}
-
-impl FieldTable {
-    /// A markdown report: one table per series, mean ± sample std.
-    pub fn to_markdown(&self) -> String {
-        let mut s = String::new();
-        let _ = writeln!(s, "# K and h0 against `{}`\n", self.field);
-        let _ = writeln!(
-            s,
-            "{} runs, {} skipped. Values are mean ± sample standard deviation over seeds; \
-             k, K on the material basis (ρ), k_bulk, K_bulk on the bulk basis (φρ).\n",
-            self.n_runs, self.n_skipped
-        );
-        for series in &self.series {
-            let _ = writeln!(s, "## Series: {}\n", series.label);
-            let _ = writeln!(s, "| {} {STATS_MD_HEADER}", self.field);
-            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
-            for row in &series.rows {
-                let _ = writeln!(s, "| {} {}", cell(&row.value), stats_md(&row.stats));
-            }
-            s.push('\n');
-        }
-        for reason in &self.skipped {
-            let _ = writeln!(s, "- skipped: {reason}");
-        }
-        s
-    }
-
-    /// CSV, one line per (series, value); units in the headers.
-    pub fn to_csv(&self) -> String {
-        let mut header = vec![
-            "series".to_string(),
-            header_with_unit(&self.field, field_unit(&self.field)),
-        ];
-        header.extend(STATS_CSV_HEADERS.iter().map(|h| h.to_string()));
-        let mut out = csv_line(&header);
-        for series in &self.series {
-            for row in &series.rows {
-                let mut fields = vec![series.label.clone(), cell(&row.value)];
-                fields.extend(stats_csv(&row.stats));
-                out.push_str(&csv_line(&fields));
-            }
-        }
-        out
-    }
-
-    pub fn to_json(&self) -> Result<String, AnalysisError> {
-        to_json_string(self)
-    }
-}
-
-impl KMuTable {
-    /// A markdown report: per series the K(μ) rows and the Eq. 10 fits beside the paper's.
-    pub fn to_markdown(&self) -> String {
-        let mut s = String::new();
-        let _ = writeln!(s, "# K(μ) table\n");
-        let _ = writeln!(
-            s,
-            "{} runs, {} skipped. Values are mean ± sample standard deviation over seeds; \
-             k, K on the material basis (ρ), k_bulk, K_bulk on the bulk basis (ρ_bulk = φρ). \
-             Paper: Eq. 10, K = lg(a + b μ).\n",
-            self.n_runs, self.n_skipped
-        );
-        for series in &self.series {
-            let _ = writeln!(s, "## Series: {}\n", series.label);
-            let _ = writeln!(
-                s,
-                "| μ_pp {STATS_MD_HEADER} K paper | K fit (material) | K fit (bulk) |"
-            );
-            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
-            for row in &series.rows {
-                let _ = writeln!(
-                    s,
-                    "| {} {} {:.3} | {} | {} |",
-                    row.mu,
-                    stats_md(&row.stats),
-                    row.k_lg_paper,
-                    row.k_lg_fit.map_or("—".into(), |v| format!("{v:.3}")),
-                    row.k_lg_bulk_fit.map_or("—".into(), |v| format!("{v:.3}")),
-                );
-            }
-            let _ = writeln!(
-                s,
-                "\nEq. 10, k = a + b μ by least squares on k (± standard error):\n"
-            );
-            let _ = writeln!(
-                s,
-                "| basis | branch | runs | μ values | a | b | R² | paper a | paper b |"
-            );
-            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
-            for f in &series.eq10 {
-                let _ = writeln!(
-                    s,
-                    "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-                    f.basis.label(),
-                    f.range,
-                    f.n_runs,
-                    f.n_mu,
-                    pm_opt(f.a, f.a_stderr, 2),
-                    pm_opt(f.b, f.b_stderr, 2),
-                    f.r2.map_or("—".into(), |v| format!("{v:.3}")),
-                    f.paper_a,
-                    f.paper_b,
-                );
-            }
-            s.push('\n');
-        }
-        for reason in &self.skipped {
-            let _ = writeln!(s, "- skipped: {reason}");
-        }
-        s
-    }
-
-    /// CSV of the rows, one line per (series, μ); units in the headers.
-    pub fn to_csv(&self) -> String {
-        let mut header = vec!["series".to_string(), "mu_pp [1]".to_string()];
-        header.extend(STATS_CSV_HEADERS.iter().map(|h| h.to_string()));
-        header.extend(
-            ["K_paper [1]", "K_fit_material [1]", "K_fit_bulk [1]"]
-                .iter()
-                .map(|h| h.to_string()),
-        );
-        let mut out = csv_line(&header);
-        for series in &self.series {
-            for row in &series.rows {
-                let mut fields = vec![series.label.clone(), format!("{}", row.mu)];
-                fields.extend(stats_csv(&row.stats));
-                fields.push(format!("{}", row.k_lg_paper));
-                fields.push(num(row.k_lg_fit));
-                fields.push(num(row.k_lg_bulk_fit));
-                out.push_str(&csv_line(&fields));
-            }
-        }
-        out
-    }
-
-    /// CSV of the Eq. 10 fits, one line per (series, basis, branch).
-    pub fn eq10_csv(&self) -> String {
-        let header: Vec<String> = [
-            "series",
-            "basis",
-            "branch",
-            "n_runs",
-            "n_mu",
-            "a [1]",
-            "a_stderr [1]",
-            "b [1]",
-            "b_stderr [1]",
-            "r2 [1]",
-            "paper_a [1]",
-            "paper_b [1]",
-        ]
-        .iter()
-        .map(|h| h.to_string())
-        .collect();
-        let mut out = csv_line(&header);
-        for series in &self.series {
-            for f in &series.eq10 {
-                let fields = vec![
-                    series.label.clone(),
-                    f.basis.label().to_string(),
-                    f.range.clone(),
-                    f.n_runs.to_string(),
-                    f.n_mu.to_string(),
-                    num(f.a),
-                    num(f.a_stderr),
-                    num(f.b),
-                    num(f.b_stderr),
-                    num(f.r2),
-                    format!("{}", f.paper_a),
-                    format!("{}", f.paper_b),
-                ];
-                out.push_str(&csv_line(&fields));
-            }
-        }
-        out
-    }
-
-    pub fn to_json(&self) -> Result<String, AnalysisError> {
-        to_json_string(self)
     }
 }
 
@@ -958,7 +502,7 @@ mod tests {
     /// one row per size; a run whose sides differ is skipped with the reason.
     #[test]
     fn walled_beds_are_named_walls_in_tables() {
-        let spec = RunSpec::from_toml(include_str!("../../jobs/tiny.toml")).unwrap();
+        let spec = RunSpec::from_toml(include_str!("../../../jobs/tiny.toml")).unwrap();
         let s = RunSummary::from_spec(&spec, None).unwrap();
         assert_eq!(s.params["bed.lateral"], Value::String("walls".into()));
     }
@@ -990,7 +534,10 @@ mod tests {
             "{:?}",
             t.skipped
         );
-        assert!(t.to_csv().starts_with("series,bed.width+bed.length [m]"));
+        assert!(t
+            .to_csv()
+            .unwrap()
+            .starts_with("series,bed.width+bed.length [m]"));
     }
 
     #[test]
@@ -1026,7 +573,7 @@ mod tests {
         for row in &s.rows {
             assert!((row.stats.k_lg_bulk.mean.unwrap() - paper_k_lg(0.3)).abs() < 1e-6);
         }
-        let csv = by_radius.to_csv();
+        let csv = by_radius.to_csv().unwrap();
         assert!(
             csv.starts_with("series,intruder.radius [m],k_mean [1]"),
             "{csv}"
@@ -1045,12 +592,12 @@ mod tests {
         let md = table.to_markdown();
         assert!(md.contains("bulk (ρ_bulk = φρ)") && md.contains("material (ρ)"));
         assert!(md.contains("| 41 |") && md.contains("| 22.3 |"));
-        let csv = table.to_csv();
+        let csv = table.to_csv().unwrap();
         let header = csv.lines().next().unwrap();
         assert!(header.starts_with("series,mu_pp [1],k_mean [1]"));
         assert!(header.ends_with("K_paper [1],K_fit_material [1],K_fit_bulk [1]"));
         assert_eq!(csv.lines().count(), 10);
-        let eq = table.eq10_csv();
+        let eq = table.eq10_csv().unwrap();
         assert_eq!(eq.lines().count(), 5);
         assert!(eq.contains("bulk (ρ_bulk = φρ),μ < 0.5"));
         let json: Value = serde_json::from_str(&table.to_json().unwrap()).unwrap();
@@ -1058,6 +605,35 @@ mod tests {
         assert_eq!(json["series"][0]["rows"][0]["k_lg"]["count"], 1);
         let back: KMuTable = serde_json::from_value(json).unwrap();
         assert_eq!(back.series[0].rows.len(), table.series[0].rows.len());
+    }
+
+    #[test]
+    fn every_format_renders_through_one_renderer_and_csv_quotes_what_needs_it() {
+        let mut runs: Vec<RunSummary> = MUS.iter().map(|&mu| eq10_run(mu, 1, 0.0, 0.02)).collect();
+        // two series, one named by a value with a comma and quotes
+        for (i, r) in runs.iter_mut().enumerate() {
+            let shape = if i % 2 == 0 { "a, \"b\"" } else { "c" };
+            r.params
+                .insert("intruder.shape".into(), Value::String(shape.into()));
+        }
+        let table = k_mu_table(&runs);
+        assert_eq!(table.render(Format::Md).unwrap(), table.to_markdown());
+        assert_eq!(table.render(Format::Csv).unwrap(), table.to_csv().unwrap());
+        assert_eq!(
+            table.render(Format::Json).unwrap(),
+            table.to_json().unwrap()
+        );
+        let csv = table.to_csv().unwrap();
+        // the series label holds a comma and quotes: one quoted field, quotes doubled
+        assert!(
+            csv.lines()
+                .any(|l| l.starts_with("\"intruder.shape=a, \"\"b\"\"\",")),
+            "{csv}"
+        );
+        let html = table.to_html();
+        assert_eq!(html.matches("<table>").count(), 4, "two per series: {html}");
+        assert!(html.contains("a, &quot;b&quot;"), "{html}");
+        assert!(!html.contains("| "), "markdown left in the HTML: {html}");
     }
 
     #[test]

@@ -28,12 +28,11 @@
 //! ascending, the own row, bodies), so the trajectory is the same to the bit on any number of
 //! threads and wherever the boundaries fall.
 
-use super::contact::{contact_physics, hertz_mindlin, relative_velocity_body, sphere_plane};
+use super::contact::{contact_physics, hertz_mindlin, relative_velocity_body, sphere_plane, Laws};
 use super::intruder::Intruder;
 use super::lanes::{pair_law, Batch, LANES};
 use super::neighbors::{BodyOut, PairEquivalents, PairOut, Wall, INTRUDER};
 use super::vec3::Vec3;
-use super::world::Laws;
 use std::marker::PhantomData;
 use std::ops::Range;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -44,7 +43,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 const RANGES_PER_THREAD: usize = 1;
 
 /// Everything the sweep reads, and the shared state it updates.
-pub struct SweepCtx<'a> {
+pub(crate) struct PassCtx<'a> {
     /// The half list: row starts, upper partners, reverse index (see `PairList`).
     pub offsets: &'a [u32],
     pub partner: &'a [u32],
@@ -88,7 +87,7 @@ pub struct SweepCtx<'a> {
 
 /// What the sweep writes, split by range: per listed pair of the range's rows, per grain of
 /// the range, per body contact of the range's grains.
-pub struct SweepSlots<'a> {
+pub(crate) struct PassSlots<'a> {
     /// Tangential spring ξ per pair, m.
     pub history: &'a mut [Vec3],
     /// Whether each pair touched in this pass.
@@ -108,7 +107,7 @@ pub struct SweepSlots<'a> {
     pub body_history: &'a mut [Vec3],
 }
 
-impl SweepSlots<'_> {
+impl PassSlots<'_> {
     /// Splits at grain `rows_at`, listed pair `pairs_at` and body contact `bodies_at` (all
     /// relative to the start).
     fn split_at(
@@ -116,7 +115,7 @@ impl SweepSlots<'_> {
         rows_at: usize,
         pairs_at: usize,
         bodies_at: usize,
-    ) -> (SweepSlots<'_>, SweepSlots<'_>) {
+    ) -> (PassSlots<'_>, PassSlots<'_>) {
         let (h1, h2) = self.history.split_at_mut(pairs_at);
         let (t1, t2) = self.touched.split_at_mut(pairs_at);
         let (rf1, rf2) = self.row_force.split_at_mut(rows_at);
@@ -128,7 +127,7 @@ impl SweepSlots<'_> {
         let (o1, o2) = self.body_out.split_at_mut(bodies_at);
         let (b1, b2) = self.body_history.split_at_mut(bodies_at);
         (
-            SweepSlots {
+            PassSlots {
                 history: h1,
                 touched: t1,
                 row_force: rf1,
@@ -140,7 +139,7 @@ impl SweepSlots<'_> {
                 body_out: o1,
                 body_history: b1,
             },
-            SweepSlots {
+            PassSlots {
                 history: h2,
                 touched: t2,
                 row_force: rf2,
@@ -166,7 +165,7 @@ impl SweepSlots<'_> {
 /// range can read. So no element is
 /// written while another task reads it.
 #[derive(Clone, Copy)]
-pub struct SharedState<'a> {
+pub(crate) struct SharedState<'a> {
     pos: *mut Vec3,
     vel: *mut Vec3,
     omega: *mut Vec3,
@@ -248,7 +247,7 @@ impl<'a> SharedState<'a> {
 /// row writes it; a slot is read only by the gather of the pair's upper grain, after that
 /// row is done.
 #[derive(Clone, Copy)]
-pub struct PairOutSlots<'a> {
+pub(crate) struct PairOutSlots<'a> {
     ptr: *mut PairOut,
     len: usize,
     _slots: PhantomData<&'a mut [PairOut]>,
@@ -299,10 +298,10 @@ impl<'a> PairOutSlots<'a> {
 /// leaves them: every partner is a grain (< n), `rev_slot` is a permutation of the pairs and
 /// `rev_offsets` its runs per grain. The sweep indexes the state and the result slots by them
 /// without a bounds check (the lengths are checked here).
-pub unsafe fn force_sweep(
-    ctx: &SweepCtx,
+pub(crate) unsafe fn run_force_pass(
+    ctx: &PassCtx,
     n: usize,
-    mut slots: SweepSlots,
+    mut slots: PassSlots,
     split: &mut Split,
 ) -> f64 {
     let pairs = ctx.partner.len();
@@ -331,7 +330,7 @@ pub unsafe fn force_sweep(
 /// and the other does not wait for it. The split changes no result: every sum runs in the
 /// same order wherever the boundaries are, only who waits for whom changes.
 #[derive(Debug, Default)]
-pub struct Split {
+pub(crate) struct Split {
     /// Per range: smoothed speed, work units per nanosecond (0: not measured yet).
     speed: Vec<f64>,
     /// Per range: its busy time in the last sweep, waits excluded, ns.
@@ -366,7 +365,7 @@ impl Split {
 
     /// The boundaries of `ranges` ranges over `n` grains: work shares in proportion to the
     /// speeds, every range at least two reaches long (see [`parallel_ranges`]).
-    fn plan(&mut self, ctx: &SweepCtx, n: usize, ranges: usize) {
+    fn plan(&mut self, ctx: &PassCtx, n: usize, ranges: usize) {
         if self.speed.len() != ranges {
             // (fixed shares for another number of ranges than the sweep can use here are
             // dropped too)
@@ -382,7 +381,7 @@ impl Split {
     }
 
     /// Updates the speeds from the last sweep's busy times.
-    fn learn(&mut self, ctx: &SweepCtx) {
+    fn learn(&mut self, ctx: &PassCtx) {
         if self.pinned || self.speed.len() < 2 {
             return;
         }
@@ -472,7 +471,7 @@ fn first_row_reaching(work: &impl Fn(usize) -> usize, target: usize, n: usize) -
 /// The number of ranges the sweep of `n` grains splits into on `threads` threads: one per
 /// thread, every range at least two reaches long (so that its head and tail do not overlap
 /// and its rows reach no further than the next range).
-pub fn parallel_ranges(n: usize, reach: usize, threads: usize) -> usize {
+pub(crate) fn parallel_ranges(n: usize, reach: usize, threads: usize) -> usize {
     if threads > 1 {
         (threads * RANGES_PER_THREAD)
             .min(n / (2 * reach + 1))
@@ -504,11 +503,11 @@ struct Swept {
 
 /// The sweep over the parallel `ranges` of `split` (slots from their first row).
 fn sweep(
-    ctx: &SweepCtx,
+    ctx: &PassCtx,
     split: &Split,
     ranges: Range<usize>,
     edges: Edges,
-    slots: &mut SweepSlots,
+    slots: &mut PassSlots,
 ) -> Swept {
     let rows = split.bounds[ranges.start]..split.bounds[ranges.end];
     if ranges.len() < 2 {
@@ -573,7 +572,7 @@ fn sweep(
 ///    slots.
 ///
 /// A single range (no edges) is part 2 alone: the whole sweep in one pass.
-fn sweep_leaf(ctx: &SweepCtx, rows: Range<usize>, edges: Edges, slots: &mut SweepSlots) -> Swept {
+fn sweep_leaf(ctx: &PassCtx, rows: Range<usize>, edges: Edges, slots: &mut PassSlots) -> Swept {
     let (start, end) = (rows.start, rows.end);
     let head_end = match edges.left {
         Some(_) => (start + ctx.reach).min(end),
@@ -653,10 +652,10 @@ const START_LIMIT: std::time::Duration = std::time::Duration::from_micros(50);
 /// Gathers `grains` from their pair slots (slots from grain `row_base`); returns their
 /// largest squared displacement, m².
 fn gather_slots(
-    ctx: &SweepCtx,
+    ctx: &PassCtx,
     grains: Range<usize>,
     row_base: usize,
-    slots: &mut SweepSlots,
+    slots: &mut PassSlots,
 ) -> f64 {
     let body_base = ctx.body_offsets[row_base] as usize;
     let mut max_disp2 = 0.0f64;
@@ -690,18 +689,18 @@ struct Closed {
 /// (unpredictable: about 40% of the listed pairs are open); closed contacts are gathered
 /// [`LANES`] at a time into a structure of arrays for the lane law ([`pair_law`]).
 fn sweep_rows(
-    ctx: &SweepCtx,
+    ctx: &PassCtx,
     rows: Range<usize>,
     row_base: usize,
     zone: Range<usize>,
-    slots: &mut SweepSlots,
+    slots: &mut PassSlots,
 ) -> f64 {
     if rows.is_empty() {
         return 0.0;
     }
     let pair_base = ctx.offsets[row_base] as usize;
     // A running sum starts (from gravity) before the first row that can reach its grain.
-    let start_sum = |slots: &mut SweepSlots, j: usize| {
+    let start_sum = |slots: &mut PassSlots, j: usize| {
         slots.run_force[j - row_base] = ctx.gravity * ctx.mass[j];
         slots.run_cross[j - row_base] = Vec3::ZERO;
     };
@@ -722,7 +721,7 @@ fn sweep_rows(
         if i > rows.start && zone.contains(&reached) {
             start_sum(slots, reached);
         }
-        // SAFETY: i is a row of this range and its partners are grains (`force_sweep`'s
+        // SAFETY: i is a row of this range and its partners are grains (`run_force_pass`'s
         // contract); none of them is gathered yet: no task writes them now.
         let xi = unsafe { ctx.state.pos(i) };
         let ri = ctx.radius[i];
@@ -778,12 +777,12 @@ fn sweep_rows(
 /// of line so that the detection loop keeps its state in registers.
 #[inline(never)]
 fn flush(
-    ctx: &SweepCtx,
+    ctx: &PassCtx,
     row_base: usize,
     zone: &Range<usize>,
     closed: &mut Closed,
     n: usize,
-    slots: &mut SweepSlots,
+    slots: &mut PassSlots,
     grains: Range<usize>,
 ) -> f64 {
     let pair_base = ctx.offsets[row_base] as usize;
@@ -801,13 +800,13 @@ fn flush(
 /// the results back in list order: springs, the row sums, and the upper grain's running sums
 /// (if `zone`, the range's gathered grains, holds it) or its pair slot.
 fn pair_batch(
-    ctx: &SweepCtx,
+    ctx: &PassCtx,
     row_base: usize,
     pair_base: usize,
     zone: &Range<usize>,
     closed: &mut Closed,
     n: usize,
-    slots: &mut SweepSlots,
+    slots: &mut PassSlots,
 ) {
     // d = x_i − x_j and the radii are in the batch already (from the detection)
     let b = &mut closed.batch;
@@ -858,11 +857,11 @@ fn pair_batch(
 /// squared displacement since the last rebuild after the drift, m².
 #[inline(always)]
 fn gather_grain(
-    ctx: &SweepCtx,
+    ctx: &PassCtx,
     i: usize,
     row_base: usize,
     body_base: usize,
-    slots: &mut SweepSlots,
+    slots: &mut PassSlots,
     sums: Sums,
 ) -> f64 {
     let k = i - row_base;
@@ -926,7 +925,7 @@ fn gather_grain(
 /// A half kick over `h` (s) of a grain's velocity (m/s) and spin (rad/s) by its force `f`
 /// (N) and torque `t` (N·m), with 1/m (1/kg) and 1/I (1/(kg·m²)).
 #[inline(always)]
-pub fn half_kick(
+pub(crate) fn half_kick(
     vel: &mut Vec3,
     omega: &mut Vec3,
     f: Vec3,
@@ -945,7 +944,7 @@ pub fn half_kick(
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn body_contact(
-    ctx: &SweepCtx,
+    ctx: &PassCtx,
     c: Vec3,
     r: f64,
     m: f64,

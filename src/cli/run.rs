@@ -1,0 +1,347 @@
+//! `demsweep run` and `demsweep bench`: one penetration into a folder, and timed steps.
+
+use super::{bar, read_spec, settled_bed, with_threads, CacheArgs};
+use anyhow::{bail, Context, Result};
+use demsweep::dem::bed::grain_count;
+use demsweep::dem::bench::time_steps;
+use demsweep::dem::SOLVER_VERSION;
+use demsweep::report::vtk::VtkSeries;
+use demsweep::runner::{run_penetration, write_run_dir, BedCache, Control, RunOptions};
+use demsweep::spec::RunSpec;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Simulate one penetration: writes curve.csv and run.json to --out.
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// The run spec (TOML, README "Spec reference").
+    #[arg(long)]
+    pub spec: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Solver threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Write a checkpoint (OUT/checkpoint.bin) every this many seconds of wall time.
+    #[arg(long)]
+    pub checkpoint_every: Option<f64>,
+    /// Resume from this checkpoint file.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// ParaView output: VTK files of the grains and the intruder (OUT/vtk/, series in
+    /// OUT/grains.pvd and OUT/intruder.pvd) every this much intruder travel, m, and at
+    /// the start and the end.
+    #[arg(long, value_name = "METRES", allow_negative_numbers = true)]
+    pub vtk_every: Option<f64>,
+    #[command(flatten)]
+    pub cache: CacheArgs,
+}
+
+/// Time plain DEM steps on the standard bench bed (80 × 80 mm, ~11,300 grains).
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Solver threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Steps to time.
+    #[arg(long, default_value_t = 5000)]
+    pub steps: u64,
+    /// Grains: a larger box of the same kind (same fill height) for about this many.
+    #[arg(long)]
+    pub grains: Option<usize>,
+    /// Neighbour-list skin for the timed steps, m (default: the spec's, 0.0005; the
+    /// LIGGGHTS deck uses 0.001). The same settled bed, its lists rebuilt with this skin.
+    #[arg(long)]
+    pub skin: Option<f64>,
+    /// Bed preparation of the bench bed (default: the spec's, poured).
+    #[arg(long, value_enum)]
+    pub preparation: Option<Preparation>,
+    /// Side boundaries of the bench bed (default: the spec's, walls).
+    #[arg(long, value_enum)]
+    pub lateral: Option<Lateral>,
+    /// Prepare the bed afresh (not from the cache) and report what the preparation cost:
+    /// placement and settling wall time, steps, φ, fill height.
+    #[arg(long)]
+    pub prepare: bool,
+    /// Only place the advancing-front packing of the bed (no settle, no steps) and report
+    /// its grains, wall time and solid fraction: affordable for a paper-size bed.
+    #[arg(long)]
+    pub place_only: bool,
+    /// Bench the bed of this run spec (TOML) instead of the bench bed (e.g. jobs/paper.toml).
+    #[arg(long, conflicts_with = "grains")]
+    pub spec: Option<PathBuf>,
+    #[command(flatten)]
+    pub cache: CacheArgs,
+}
+
+/// `demsweep run`: one penetration into `--out` (curve.csv, run.json, spec.json, fit.json).
+pub fn exec_run(a: RunArgs) -> Result<()> {
+    with_threads(a.threads, |threads| run_on(&a, threads))
+}
+
+fn run_on(a: &RunArgs, threads: usize) -> Result<()> {
+    let (out, quiet, vtk_every, checkpoint_every) =
+        (&a.out, a.quiet, a.vtk_every, a.checkpoint_every);
+    let cache = a.cache.cache();
+    let spec = read_spec(&a.spec)?;
+    if vtk_every.is_some_and(|e| !(e.is_finite() && e > 0.0)) {
+        bail!("--vtk-every must be a positive intruder travel in m");
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let resume_bytes = match a.resume.as_deref() {
+        Some(p) => Some((
+            p,
+            std::fs::read(p).with_context(|| format!("reading {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let (bed, bed_source, bed_wall_s) = settled_bed(&spec, &cache, quiet)?;
+    let mut vtk = match vtk_every {
+        Some(every) => {
+            let mut series = VtkSeries::new(out, every, resume_bytes.is_some())?;
+            if resume_bytes.is_none() {
+                series.start(&spec, &bed)?;
+            }
+            Some(series)
+        }
+        None => None,
+    };
+    let mut vtk_error = None;
+    let pb = bar(
+        0,
+        "{bar:40} depth {msg} [{elapsed_precise}, ETA {eta_precise}]",
+        quiet,
+    );
+    let checkpoint_path = out.join("checkpoint.bin");
+    let outcome = run_penetration(
+        &spec,
+        bed,
+        RunOptions {
+            restart_on_bad_checkpoint: false,
+            checkpoint_every,
+            checkpoint_path: Some(checkpoint_path.clone()),
+            resume: resume_bytes,
+            chunk_steps: 500,
+        },
+        |p, pen| {
+            pb.set_length(p.steps_total);
+            pb.set_position(p.steps_done);
+            pb.set_message(format!(
+                "{:.2} / {:.2} mm",
+                p.depth_m * 1e3,
+                p.target_depth_m * 1e3
+            ));
+            if let Some(Err(e)) = vtk.as_mut().map(|v| v.observe(pen)) {
+                vtk_error = Some(e);
+                return Control::Stop;
+            }
+            Control::Continue
+        },
+    );
+    if let Some(e) = vtk_error {
+        return Err(e).context("writing the VTK files");
+    }
+    let outcome = outcome?;
+    if let Some(v) = &vtk {
+        tracing::info!(frames = v.frames().len(), dir = %out.join("vtk").display(), "VTK frames written");
+    }
+    pb.finish_and_clear();
+    let record = outcome.record(threads, bed_source, bed_wall_s);
+    let fit = write_run_dir(out, &spec, &outcome.curve, &record)?;
+    let _ = std::fs::remove_file(&checkpoint_path);
+    let m = &record.metrics;
+    if m.inertial_warning {
+        tracing::warn!(
+            inertial_number = m.inertial_number,
+            "inertial number above 1e-3: the penetration is not quasistatic"
+        );
+    }
+    let last = outcome.curve.samples.last().copied().unwrap_or_default();
+    let fit_text = match (fit["h0_over_r"].as_f64(), fit["k_lg"].as_f64()) {
+        (Some(h0), Some(k)) => format!("h0/R {h0:.3}, K {k:.3}"),
+        _ => format!("no fit ({})", fit["error"].as_str().unwrap_or("?")),
+    };
+    println!(
+        "done: {} grains (phi {:.3}), {} steps in {:.1} s ({:.2e} particle-steps/s, {} threads), {} samples, F_bottom {:.3} N at h = {:.1} mm, {fit_text}, I = {:.1e} -> {}",
+        m.grains,
+        m.solid_fraction,
+        m.steps,
+        record.wall_s,
+        record.particle_steps_per_s,
+        threads,
+        outcome.curve.len(),
+        last.f_bottom_n,
+        last.depth_m * 1e3,
+        m.inertial_number,
+        out.display()
+    );
+    Ok(())
+}
+
+/// `demsweep bench`: timed plain steps on a settled bed (or its preparation, or the
+/// advancing front's placement alone).
+pub fn exec_bench(a: BenchArgs) -> Result<()> {
+    with_threads(a.threads, |threads| {
+        let base = match &a.spec {
+            Some(file) => RunSpec::from_toml(
+                &std::fs::read_to_string(file)
+                    .with_context(|| format!("reading {}", file.display()))?,
+            )?,
+            None => bench_spec(a.grains)?,
+        };
+        let spec = base.with_raw(|r| {
+            if let Some(p) = a.preparation {
+                r.bed.preparation = p.name().to_string();
+            }
+            if let Some(l) = a.lateral {
+                r.bed.lateral = l.name().to_string();
+            }
+        })?;
+        if a.place_only {
+            return place(&spec);
+        }
+        bench_on(spec, threads, a.steps, a.skin, a.prepare, &a.cache.cache())
+    })
+}
+
+/// `bed.preparation` (README "Spec reference").
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum Preparation {
+    /// Grains rained into the box and settled.
+    Poured,
+    /// The advancing-front packing, then a short settle.
+    Front,
+    /// Poured frictionless, then the spec's friction.
+    Dense,
+}
+
+/// `bed.lateral` (README "Spec reference").
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum Lateral {
+    /// Side walls.
+    Walls,
+    /// Periodic sides (x and y wrap).
+    Periodic,
+}
+
+impl Preparation {
+    fn name(self) -> &'static str {
+        match self {
+            Preparation::Poured => "poured",
+            Preparation::Front => "front",
+            Preparation::Dense => "dense",
+        }
+    }
+}
+
+impl Lateral {
+    fn name(self) -> &'static str {
+        match self {
+            Lateral::Walls => "walls",
+            Lateral::Periodic => "periodic",
+        }
+    }
+}
+
+/// The standard bench bed (the bed of `shared/peers/liggghts`): 80 × 80 mm box, fill 53.5 mm,
+/// Table 1 material; a wider box of the same kind for `grains`.
+fn bench_spec(grains: Option<usize>) -> Result<RunSpec> {
+    let base = RunSpec::from_toml(include_str!("../../jobs/bench.toml"))?;
+    let Some(target) = grains else {
+        return Ok(base);
+    };
+    let scale = (target as f64 / grain_count(&base) as f64).sqrt();
+    Ok(base.with_raw(|r| {
+        r.bed.width = 0.08 * scale;
+        r.bed.length = 0.08 * scale;
+    })?)
+}
+
+/// `demsweep bench --place-only`: the advancing front's placement alone (sequential).
+fn place(spec: &RunSpec) -> Result<()> {
+    let b = &spec.bed;
+    let t0 = Instant::now();
+    let g = demsweep::dem::bed::front_grains(spec, b.height);
+    let wall = t0.elapsed().as_secs_f64();
+    let n = g.len();
+    let volume: f64 = g
+        .radius
+        .iter()
+        .map(|r| 4.0 / 3.0 * std::f64::consts::PI * r.powi(3))
+        .sum();
+    let top = (0..n)
+        .map(|i| g.pos[i].z + g.radius[i])
+        .fold(0.0f64, f64::max);
+    println!(
+        "placement: box {} x {} m, fill to {} m, {} sides: grains={n} placement_s={wall:.2} \
+         grains_per_s={:.0} solid_fraction={:.4} (over the placed height {top:.4} m) \
+         memory_estimate_gb={:.2}",
+        b.width,
+        b.length,
+        b.height,
+        spec.raw().bed.lateral,
+        n as f64 / wall,
+        volume / (b.width * b.length * top),
+        n as f64 * demsweep::dem::BYTES_PER_GRAIN / 1e9
+    );
+    Ok(())
+}
+
+fn bench_on(
+    spec: RunSpec,
+    threads: usize,
+    steps: u64,
+    skin: Option<f64>,
+    prepare: bool,
+    cache: &BedCache,
+) -> Result<()> {
+    // checked by the spec's rules (positive, at most bed.d_max) before any work
+    let timed = match skin {
+        Some(s) => spec.with_raw(|r| r.solver.skin = s)?,
+        None => spec.clone(),
+    };
+    let bed = if prepare {
+        let t0 = Instant::now();
+        let builder = demsweep::dem::bed::BedBuilder::new(&spec);
+        let placement = t0.elapsed().as_secs_f64();
+        let bed = builder.build();
+        let total = t0.elapsed().as_secs_f64();
+        let r = &bed.report;
+        println!(
+            "preparation={} lateral={} grains={} placement_s={placement:.2} \
+             settle_s={:.2} prepare_s={total:.2} settle_steps={} \
+             solid_fraction={:.4} fill_height_m={:.5} wall_weight_share={:.4} at_rest={}",
+            r.preparation,
+            spec.raw().bed.lateral,
+            r.grains,
+            total - placement,
+            r.settle_steps,
+            r.solid_fraction,
+            r.fill_height_m,
+            r.wall_weight_share,
+            r.at_rest
+        );
+        bed
+    } else {
+        settled_bed(&spec, cache, false)?.0
+    };
+    let t = time_steps(bed.world, steps, timed.solver.skin);
+    println!("solver={SOLVER_VERSION}");
+    println!(
+        "grains={} steps={} threads={threads} dt_s={:e} skin_m={}",
+        t.grains, t.steps, t.dt_s, t.skin_m
+    );
+    println!(
+        "wall_s={:.3} listed_pairs={} closed_pairs={} list_reach={} rebuilds={} \
+         state_bytes_per_grain={:.0}",
+        t.wall_s, t.listed_pairs, t.closed_pairs, t.list_reach, t.rebuilds, t.state_bytes_per_grain
+    );
+    let ranges: Vec<String> = t.range_grains.iter().map(|r| r.to_string()).collect();
+    println!("range_grains={}", ranges.join(","));
+    println!("particle_steps_per_s={:.0}", t.particle_steps_per_s);
+    Ok(())
+}
