@@ -19,6 +19,7 @@ pub mod dotted;
 pub mod export;
 pub mod protocol;
 pub mod report;
+pub mod rng;
 pub mod runner;
 pub mod spec;
 pub mod store;

@@ -60,8 +60,7 @@ enum Command {
 /// Large buffers (the neighbour lists, rebuilt again and again while a bed settles) straight
 /// from mmap and back to the system when freed. glibc raises its mmap threshold to the size of
 /// each large buffer freed, after which a rebuild's new lists come from a heap that does not
-/// shrink: preparing the bench bed peaked at 24.0 MB with the default, 19.2 MB with this
-/// (running it from the cache: 16.5 MB).
+/// shrink (docs/performance.md, "Memory": what this saves while a bed settles).
 fn large_buffers_from_mmap() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets an allocator parameter; called first thing, before any thread.

@@ -18,17 +18,11 @@ static BIN: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
 });
 static SERIAL: Mutex<()> = Mutex::new(());
 
-fn bed_cache() -> PathBuf {
-    PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("service-bed-cache")
-}
+mod common;
+use common::bed_cache;
 
 fn temp_dir(name: &str) -> PathBuf {
-    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
-        .join("service")
-        .join(format!("{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::temp_dir("service", name)
 }
 
 fn free_port() -> u16 {
@@ -80,6 +74,8 @@ struct Server {
     work: String,
     args: Vec<String>,
     proc: Option<Proc>,
+    /// The HTTP client of the test (reqwest, as the CLI and the worker use).
+    client: reqwest::blocking::Client,
 }
 
 fn token(db: &Path, role: &str) -> String {
@@ -111,6 +107,10 @@ impl Server {
             dir,
             args: args.iter().map(|a| a.to_string()).collect(),
             proc: None,
+            client: reqwest::blocking::Client::builder()
+                .timeout(Duration::from_secs(60))
+                .build()
+                .unwrap(),
         };
         s.spawn();
         s
@@ -161,7 +161,7 @@ impl Server {
         path: &str,
         token: Option<&str>,
         body: Option<&str>,
-    ) -> std::io::Result<(u16, String)> {
+    ) -> reqwest::Result<(u16, String)> {
         self.http_accept(method, path, token, body, "application/json")
     }
 
@@ -172,41 +172,22 @@ impl Server {
         token: Option<&str>,
         body: Option<&str>,
         accept: &str,
-    ) -> std::io::Result<(u16, String)> {
-        let mut s = TcpStream::connect(("127.0.0.1", self.port))?;
-        s.set_read_timeout(Some(Duration::from_secs(60)))?;
-        let body = body.unwrap_or("");
-        let mut req = format!(
-            "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\
-             Accept: {accept}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n",
-            body.len()
-        );
+    ) -> reqwest::Result<(u16, String)> {
+        let method = reqwest::Method::from_bytes(method.as_bytes()).expect("an HTTP method");
+        let mut req = self
+            .client
+            .request(method, format!("{}{path}", self.url()))
+            .header(reqwest::header::ACCEPT, accept)
+            .header(reqwest::header::CONTENT_TYPE, "application/json");
         if let Some(t) = token {
-            req.push_str(&format!("Authorization: Bearer {t}\r\n"));
+            req = req.bearer_auth(t);
         }
-        req.push_str("\r\n");
-        s.write_all(req.as_bytes())?;
-        s.write_all(body.as_bytes())?;
-        let mut raw = Vec::new();
-        s.read_to_end(&mut raw)?;
-        let text = String::from_utf8_lossy(&raw).to_string();
-        let (head, rest) = text
-            .split_once("\r\n\r\n")
-            .ok_or_else(|| std::io::Error::other("no header end"))?;
-        let status: u16 = head
-            .split_whitespace()
-            .nth(1)
-            .and_then(|c| c.parse().ok())
-            .ok_or_else(|| std::io::Error::other("no status"))?;
-        let body = if head
-            .to_ascii_lowercase()
-            .contains("transfer-encoding: chunked")
-        {
-            dechunk(rest)
-        } else {
-            rest.to_string()
-        };
-        Ok((status, body))
+        if let Some(b) = body {
+            req = req.body(b.to_string());
+        }
+        let resp = req.send()?;
+        let status = resp.status().as_u16();
+        Ok((status, resp.text()?))
     }
 
     fn get(&self, path: &str) -> Value {
@@ -296,19 +277,6 @@ impl Server {
         assert_eq!(code, 200, "{body}");
         body
     }
-}
-
-fn dechunk(mut s: &str) -> String {
-    let mut out = String::new();
-    while let Some((len, rest)) = s.split_once("\r\n") {
-        let n = usize::from_str_radix(len.trim(), 16).unwrap_or(0);
-        if n == 0 || rest.len() < n {
-            break;
-        }
-        out.push_str(&rest[..n]);
-        s = rest[n..].trim_start_matches("\r\n");
-    }
-    out
 }
 
 /// A ~470-grain bed (as in tests/cli.rs): a few seconds per run.
@@ -1598,6 +1566,36 @@ fn dashboard_in_a_headless_browser_shows_the_sweep_and_draws_the_charts() {
     let kmu = &kmu[..kmu.find("</svg>").unwrap()];
     assert!(kmu.contains("paper, Eq. 10"), "{kmu}");
     assert!(kmu.contains("class=\"line\""), "Eq. 10 is drawn: {kmu}");
+    // Axis ticks are round numbers: evenly spaced by 1, 2 or 5 × 10^k.
+    for chart in ["id=\"curve\"", "id=\"kmu\""] {
+        let svg = &dom[dom.find(chart).unwrap()..];
+        let svg = &svg[..svg.find("</svg>").unwrap()];
+        for axis in ["xtick", "ytick"] {
+            let ticks: Vec<f64> = svg
+                .split(&format!("class=\"{axis}\""))
+                .skip(1)
+                .map(|t| {
+                    let label = &t[t.find('>').unwrap() + 1..t.find("</text>").unwrap()];
+                    label
+                        .parse::<f64>()
+                        .unwrap_or_else(|_| panic!("tick {label:?}"))
+                })
+                .collect();
+            assert!(ticks.len() >= 3, "{chart} {axis}: {ticks:?}");
+            let step = ticks[1] - ticks[0];
+            let mantissa = step / 10f64.powf(step.log10().floor());
+            assert!(
+                [1.0, 2.0, 5.0].iter().any(|m| (mantissa - m).abs() < 1e-6),
+                "{chart} {axis}: a step of {step} in {ticks:?}"
+            );
+            for w in ticks.windows(2) {
+                assert!(
+                    ((w[1] - w[0]) - step).abs() <= 1e-9 * step,
+                    "{chart} {axis}: {ticks:?}"
+                );
+            }
+        }
+    }
 }
 
 /// The server process's peak resident memory so far (VmHWM), bytes.

@@ -27,9 +27,10 @@
 use super::lateral::{fit_lateral, LateralFit};
 use super::normalise::Normalisation;
 use super::segmented::{fit_quality, fit_two_segments, TwoSegmentFit, MIN_SAMPLES};
-use super::stats::{not_above, quantile_sorted, seed_from_values, SplitMix64};
+use super::stats::{not_above, quantile_sorted, seed_from_values};
 use super::{lg, AnalysisError};
 use crate::curve::Curve;
+use crate::rng::SplitMix64;
 use serde::{Deserialize, Serialize};
 use std::str::FromStr;
 

@@ -132,8 +132,8 @@ pub fn fit_lateral(curve: &Curve, origin_shift_m: f64) -> LateralFit {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::analysis::stats::SplitMix64;
     use crate::curve::CurveSample;
+    use crate::rng::SplitMix64;
 
     const A1: f64 = 2.42939;
     const A2: f64 = 2.43019;

@@ -22,7 +22,7 @@ pub use fit::{fit_curve, fit_points, CurveFit, FitModel, FitOptions, FitPoints, 
 pub use lateral::{fit_lateral, fit_power_law, LateralFit, PowerLaw};
 pub use normalise::{Normalisation, NormalisedSample};
 pub use table::{
-    field_table, k_mu_table, Basis, Branch, Eq10Fit, FieldTable, KMuTable, RunSummary,
+    field_table, k_mu_table, Basis, Branch, Eq10Fit, FieldTable, KMuTable, RunSummary, Table,
 };
 
 /// Why an analysis could not be made. The `Display` text is the `<reason>` of the

@@ -131,16 +131,36 @@ pub fn fit_two_segments(u: &[f64], v: &[f64]) -> Result<TwoSegmentFit, AnalysisE
         });
     }
 
+    // The sums of partition k (second segment from sample k on), for the search and for the
+    // coefficients at the chosen (k, c).
+    let partition = |k: usize| {
+        let m = (n - k) as f64;
+        let (a1, a2, b0, b1) = (s1[k], s2[k], t0[k], t1[k]);
+        Partition {
+            m,
+            a1,
+            a2,
+            big_a: a2 - a1 * a1 / nf - a2 * a2 / suu,
+            big_b: a1 - a1 * m / nf - a2 * a1 / suu,
+            big_c: m - m * m / nf - a1 * a1 / suu,
+            p: b1 - a2 * suv / suu,
+            q: b0 - a1 * suv / suu,
+        }
+    };
+
     // (reduction g, partition k, centred breakpoint c)
     let mut best: Option<(f64, usize, f64)> = None;
     for k in k_lo..=k_hi {
-        let m = (n - k) as f64;
-        let (a1, a2, b0, b1) = (s1[k], s2[k], t0[k], t1[k]);
-        let big_a = a2 - a1 * a1 / nf - a2 * a2 / suu;
-        let big_b = a1 - a1 * m / nf - a2 * a1 / suu;
-        let big_c = m - m * m / nf - a1 * a1 / suu;
-        let p = b1 - a2 * suv / suu;
-        let q = b0 - a1 * suv / suu;
+        let Partition {
+            m,
+            a1,
+            a2,
+            big_a,
+            big_b,
+            big_c,
+            p,
+            q,
+        } = partition(k);
         let reduction = |c: f64| -> f64 {
             let d = big_a - 2.0 * big_b * c + big_c * c * c;
             let z2 = a2 - 2.0 * c * a1 + c * c * m; // |z|², scale of d
@@ -179,17 +199,11 @@ pub fn fit_two_segments(u: &[f64], v: &[f64]) -> Result<TwoSegmentFit, AnalysisE
     }
 
     // Coefficients at (k, c): β2 = (p − c q)/|r(z)|², then β0, β1 from v − β2 z on [1, U].
-    let m = (n - k) as f64;
-    let (a1, a2, b0, b1) = (s1[k], s2[k], t0[k], t1[k]);
-    let big_a = a2 - a1 * a1 / nf - a2 * a2 / suu;
-    let big_b = a1 - a1 * m / nf - a2 * a1 / suu;
-    let big_c = m - m * m / nf - a1 * a1 / suu;
-    let p = b1 - a2 * suv / suu;
-    let q = b0 - a1 * suv / suu;
-    let d = big_a - 2.0 * big_b * c + big_c * c * c;
-    let beta2 = (p - c * q) / d;
-    let sum_z = a1 - c * m;
-    let sum_uz = a2 - c * a1;
+    let pt = partition(k);
+    let d = pt.big_a - 2.0 * pt.big_b * c + pt.big_c * c * c;
+    let beta2 = (pt.p - c * pt.q) / d;
+    let sum_z = pt.a1 - c * pt.m;
+    let sum_uz = pt.a2 - c * pt.a1;
     let beta1 = (suv - beta2 * sum_uz) / suu;
     let beta0 = -beta2 * sum_z / nf;
 
@@ -217,6 +231,20 @@ pub fn fit_two_segments(u: &[f64], v: &[f64]) -> Result<TwoSegmentFit, AnalysisE
         return Err(AnalysisError::NoSecondSegment);
     }
     Ok(fit)
+}
+
+/// The sums of one partition of the samples (the second segment from sample k on), centred:
+/// m = n − k, a1 = Σ U, a2 = Σ U², over i ≥ k; |r(z)|² = A − 2 B c + C c² for the hinge
+/// z = (U − c)₊ with the straight line projected out, and its products with V, p − c q.
+struct Partition {
+    m: f64,
+    a1: f64,
+    a2: f64,
+    big_a: f64,
+    big_b: f64,
+    big_c: f64,
+    p: f64,
+    q: f64,
 }
 
 /// Standard error of the second slope and the R² values of a fit made by
@@ -295,7 +323,7 @@ fn invert3(m: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::analysis::stats::SplitMix64;
+    use crate::rng::SplitMix64;
 
     /// Direct least squares of v on [1, u, (u − c)₊] at a given c: the RSS.
     fn rss_at(u: &[f64], v: &[f64], c: f64) -> f64 {

@@ -1,13 +1,15 @@
 //! Small numeric helpers shared by the fits: ordinary least squares of a straight line,
-//! sample statistics, percentile quantiles and a seeded random generator.
+//! sample statistics, percentile quantiles and seeds for the project's generator
+//! ([`crate::rng`]).
 //!
 //! - Line fit: v = c + a u minimising Σ (v_i − c − a u_i)²; se(a) = √(σ̂² / S_uu),
 //!   se(c) = √(σ̂² (1/n + ū²/S_uu)), σ̂² = RSS / (n − 2), R² = 1 − RSS / S_vv.
 //! - Sample standard deviation with the n − 1 divisor.
 //! - Quantiles: linear interpolation between order statistics (Hyndman–Fan type 7).
-//! - SplitMix64 (Steele, Lea & Flood 2014): a tiny deterministic generator; the bootstrap
-//!   seeds it from the data so that the same curve always gives the same interval.
+//! - The bootstrap seeds [`crate::rng::SplitMix64`] from the data ([`seed_from_values`]) so
+//!   that the same curve always gives the same interval.
 
+use crate::rng::mix64;
 use serde::{Deserialize, Serialize};
 
 /// `x > limit` is false: x ≤ limit or x is NaN. Guards read "reject unless clearly above".
@@ -135,51 +137,6 @@ pub fn quantile_sorted(sorted: &[f64], q: f64) -> Option<f64> {
     Some(sorted[lo] + frac * (sorted[hi] - sorted[lo]))
 }
 
-/// SplitMix64: one 64-bit state, full period, good enough for resampling indices.
-#[derive(Clone, Debug)]
-pub struct SplitMix64 {
-    state: u64,
-}
-
-impl SplitMix64 {
-    pub fn new(seed: u64) -> Self {
-        SplitMix64 { state: seed }
-    }
-
-    pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        mix64(self.state)
-    }
-
-    /// Uniform in [0, 1) with 53 random bits.
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-
-    /// Uniform integer in [0, n); 0 when n = 0. The modulo bias (< n / 2⁶⁴) is negligible.
-    pub fn below(&mut self, n: usize) -> usize {
-        if n == 0 {
-            0
-        } else {
-            (self.next_u64() % n as u64) as usize
-        }
-    }
-
-    /// Standard normal deviate (Box–Muller), for synthetic test data.
-    pub fn normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.next_f64(); // (0, 1]
-        let u2 = self.next_f64();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    }
-}
-
-/// The SplitMix64 output function (a bijective 64-bit mixer).
-pub fn mix64(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// A seed that depends on every bit of the values (order included).
 pub fn seed_from_values(tag: u64, values: impl IntoIterator<Item = f64>) -> u64 {
     let mut h = mix64(tag ^ 0x6A09_E667_F3BC_C909);
@@ -192,6 +149,7 @@ pub fn seed_from_values(tag: u64, values: impl IntoIterator<Item = f64>) -> u64 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rng::SplitMix64;
 
     #[test]
     fn line_fit_recovers_an_exact_line_and_its_r2() {

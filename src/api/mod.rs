@@ -3,6 +3,7 @@
 
 mod openapi;
 
+use crate::analysis::table::Table as _;
 use crate::analysis::{
     field_table, fit_curve, k_mu_table, CurveFit, FitOptions, Normalisation, RunSummary,
 };

@@ -3,12 +3,13 @@
 
 use super::{client, read_spec, runtime, RemoteArgs};
 use anyhow::{bail, Context, Result};
+use demsweep::analysis::table::Table as _;
 use demsweep::analysis::{
     field_table, fit_curve, k_mu_table, Basis, FitModel, FitOptions, Normalisation, Origin,
     RunSummary,
 };
 use demsweep::curve::Curve;
-use demsweep::report::plots::{plot_curve_fit, plot_field, plot_k_mu, plot_lateral};
+use demsweep::report::plots::{CurveFitFigure, FieldFigure, Figure, KMuFigure, LateralFigure};
 use demsweep::runner::{read_run_dir, RunRecord};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -80,11 +81,14 @@ pub fn exec_fit(a: FitArgs) -> Result<ExitCode> {
     };
     println!("{}", serde_json::to_string_pretty(&fit)?);
     if let Some(p) = &a.plot {
-        plot_curve_fit(p, &curve, &norm, &fit)
+        CurveFitFigure::new(&curve, &norm, &fit)
+            .and_then(|f| f.write(p))
             .with_context(|| format!("plotting {}", p.display()))?;
     }
     if let Some(p) = &a.plot_lateral {
-        plot_lateral(p, &curve, &fit).with_context(|| format!("plotting {}", p.display()))?;
+        LateralFigure::new(&curve, &fit)
+            .write(p)
+            .with_context(|| format!("plotting {}", p.display()))?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -117,8 +121,12 @@ pub fn exec_table(command: TableCommand) -> Result<()> {
             let t = k_mu_table(&run_summaries(&dirs)?);
             print_text(&t.render(format.into())?);
             if let Some(p) = plot {
-                plot_k_mu(&p, &t, Basis::Bulk)
-                    .with_context(|| format!("plotting {}", p.display()))?;
+                KMuFigure {
+                    table: &t,
+                    basis: Basis::Bulk,
+                }
+                .write(&p)
+                .with_context(|| format!("plotting {}", p.display()))?;
             }
             Ok(())
         }
@@ -145,7 +153,12 @@ pub fn exec_table(command: TableCommand) -> Result<()> {
                 None => field_table(&run_summaries(&dirs)?, &field),
             };
             if let Some(path) = &plot {
-                plot_field(path, &t, x_scale, x_label.as_deref().unwrap_or(&field))?;
+                FieldFigure {
+                    table: &t,
+                    x_scale,
+                    x_label: x_label.as_deref().unwrap_or(&field),
+                }
+                .write(path)?;
             }
             print_text(&t.render(format.into())?);
             Ok(())

@@ -144,27 +144,7 @@ pub fn bed_key(spec: &RunSpec, packing_digest: Option<&str>) -> String {
     sha256_hex(key.to_string().as_bytes())
 }
 
-/// A small deterministic generator (SplitMix64), so packings do not depend on a crate's
-/// version.
-#[derive(Clone, Debug)]
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    pub fn new(seed: u64) -> Self {
-        SplitMix64(seed ^ 0x9E37_79B9_7F4A_7C15)
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-}
+pub use crate::rng::SplitMix64;
 
 /// The five walls of the open box: floor z = 0 and sides at x = ±W/2, y = ±L/2 (m).
 pub fn box_walls(width: f64, length: f64) -> Vec<Wall> {
@@ -210,7 +190,7 @@ pub fn grain_count(spec: &RunSpec) -> usize {
 /// tries raises that height by 5%. Deterministic in `bed.seed`.
 pub fn poured_grains(spec: &RunSpec, count: usize) -> Grains {
     let b = &spec.bed;
-    let mut rng = SplitMix64::new(b.seed);
+    let mut rng = SplitMix64::salted(b.seed);
     let radii: Vec<f64> = (0..count)
         .map(|_| 0.5 * (b.d_min + (b.d_max - b.d_min) * rng.next_f64()))
         .collect();
@@ -279,8 +259,8 @@ pub fn poured_grains(spec: &RunSpec, count: usize) -> Grains {
 /// [`super::front`]), sizes uniform in [d_min, d_max]; deterministic in `bed.seed`.
 pub fn front_grains(spec: &RunSpec, height: f64) -> Grains {
     let b = &spec.bed;
-    let mut sizes = SplitMix64::new(b.seed);
-    let mut places = SplitMix64::new(b.seed ^ 0x5EED_F0F0_0000_0001);
+    let mut sizes = SplitMix64::salted(b.seed);
+    let mut places = SplitMix64::salted(b.seed ^ 0x5EED_F0F0_0000_0001);
     let packing = advancing_front(
         FrontBox {
             lo: [-0.5 * b.width, -0.5 * b.length],
@@ -421,7 +401,7 @@ pub fn interior_solid_fraction(grains: &Grains, spec: &RunSpec, surface_z: f64) 
             cells[c].push(k as u32);
         }
     }
-    let mut rng = SplitMix64::new(0x50F7);
+    let mut rng = SplitMix64::salted(0x50F7);
     let mut inside = 0usize;
     let size = hi - lo;
     for _ in 0..SOLID_FRACTION_SAMPLES {
@@ -781,13 +761,6 @@ impl BedBuilder {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn splitmix_is_uniform_enough() {
-        let mut r = SplitMix64::new(7);
-        let mean: f64 = (0..10_000).map(|_| r.next_f64()).sum::<f64>() / 10_000.0;
-        assert!((mean - 0.5).abs() < 0.01);
-    }
 
     #[test]
     fn grain_count_follows_the_preparation() {

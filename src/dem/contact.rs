@@ -740,7 +740,7 @@ mod validation {
             }
         }
         let mut g = Grains::default();
-        let mut rng = crate::dem::bed::SplitMix64::new(11);
+        let mut rng = crate::dem::bed::SplitMix64::salted(11);
         for ix in 0..3 {
             for iy in 0..3 {
                 for iz in 0..3 {

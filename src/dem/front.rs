@@ -493,8 +493,8 @@ mod tests {
 
     fn pack(periodic: bool, seed: u64) -> FrontPacking {
         let (d_min, d_max) = (0.0025, 0.004);
-        let mut rng = SplitMix64::new(seed);
-        let mut sizes = SplitMix64::new(seed ^ 0xABCD);
+        let mut rng = SplitMix64::salted(seed);
+        let mut sizes = SplitMix64::salted(seed ^ 0xABCD);
         advancing_front(
             FrontBox {
                 lo: [-0.015, -0.015],

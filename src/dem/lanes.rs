@@ -23,8 +23,8 @@
 
 use super::contact::ContactLaw;
 
-/// Contacts per batch (32 measured 3% faster than 64 on the bench bed: the law of one batch
-/// overlaps more with the memory work around it).
+/// Contacts per batch: small enough that the law of one batch overlaps with the memory work
+/// around it (32 against 64: docs/performance.md, "batches of 32 lanes").
 pub const LANES: usize = 32;
 
 /// A batch of closed grain–grain contacts, one lane per contact (SI units: m, kg, m/s).

@@ -1,18 +1,19 @@
 //! Figures, drawn with plotters:
 //!
-//! (a) [`plot_curve_fit`]: the fitted samples in the fit's coordinates — F* = F_bottom/(ρ g S R̃)
+//! (a) [`CurveFitFigure`]: the fitted samples in the fit's coordinates — F* = F_bottom/(ρ g S R̃)
 //!     against x = h/R̃ (`linear`), lg F* against x (`semilog`), lg F* against lg x (`loglog`) —
 //!     with both fitted segments (Eq. 8) and the breakpoint h0 marked;
-//! (b) [`plot_lateral`]: F_lat-tangential and F_lat-normal (N) against h (mm) on log–log axes
+//! (b) [`LateralFigure`]: F_lat-tangential and F_lat-normal (N) against h (mm) on log–log axes
 //!     with the fitted laws F = 10^C h^A (Eqs. 6–7);
-//! (c) [`plot_k_mu`]: mean K against μ_pp with ±1 standard deviation bars, each series' fitted
+//! (c) [`KMuFigure`]: mean K against μ_pp with ±1 standard deviation bars, each series' fitted
 //!     Eq. 10 branches K = lg(a + b μ) and the paper's Eq. 10;
-//! (d) [`plot_series`]: several curves on linear axes (a sweep's F_bottom against h, or its
+//! (d) [`SeriesFigure`]: several curves on linear axes (a sweep's F_bottom against h, or its
 //!     normalised collapse F* against x);
-//! (e) [`plot_field`]: mean k ± sd against any swept field, one line per series (the
+//! (e) [`FieldFigure`]: mean k ± sd against any swept field, one line per series (the
 //!     confinement study's k against W/R̃, walls and periodic).
 //!
-//! Each has a file form (`.svg` or `.png`, by extension) and an SVG-string form.
+//! Each is a [`Figure`]: one drawing function for every backend, written to a file (`.svg` or
+//! `.png`, by extension) with [`Figure::write`] or to an SVG string with [`Figure::svg`].
 
 use super::ReportError;
 use crate::analysis::fit::{fit_points, CurveFit, FitOptions, FitPoints};
@@ -71,41 +72,68 @@ fn draw_err<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> R
     ReportError::Draw(e.to_string())
 }
 
-/// Renders into the file `path`, SVG or PNG by its extension: `svg` and `png` draw the same
-/// figure on the two backends.
-fn render_file<S, P>(path: &Path, svg: S, png: P) -> Result<(), ReportError>
-where
-    S: FnOnce(DrawingArea<SVGBackend, Shift>) -> Result<(), ReportError>,
-    P: FnOnce(DrawingArea<BitMapBackend, Shift>) -> Result<(), ReportError>,
-{
-    let format = PlotFormat::from_path(path)?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        if !dir.is_dir() {
-            return Err(ReportError::Io {
-                path: path.to_path_buf(),
-                message: format!("folder {} does not exist", dir.display()),
-            });
+/// A figure: its data, drawn by one function on any plotters backend. [`Figure::write`]
+/// renders it into a file (SVG or PNG by the extension), [`Figure::svg`] into an SVG string.
+pub trait Figure {
+    /// Draws the figure on `root`.
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), ReportError>
+    where
+        DB::ErrorType: 'static;
+
+    /// Renders into the file `path`, `.svg` or `.png`; its folder must exist.
+    fn write(&self, path: &Path) -> Result<(), ReportError>
+    where
+        Self: Sized,
+    {
+        let format = PlotFormat::from_path(path)?;
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            if !dir.is_dir() {
+                return Err(ReportError::Io {
+                    path: path.to_path_buf(),
+                    message: format!("folder {} does not exist", dir.display()),
+                });
+            }
+        }
+        ensure_font()?;
+        match format {
+            PlotFormat::Svg => self.draw(SVGBackend::new(path, FIGURE_SIZE).into_drawing_area()),
+            PlotFormat::Png => self.draw(BitMapBackend::new(path, FIGURE_SIZE).into_drawing_area()),
         }
     }
-    ensure_font()?;
-    match format {
-        PlotFormat::Svg => svg(SVGBackend::new(path, FIGURE_SIZE).into_drawing_area()),
-        PlotFormat::Png => png(BitMapBackend::new(path, FIGURE_SIZE).into_drawing_area()),
+
+    /// Renders into an SVG string.
+    fn svg(&self) -> Result<String, ReportError>
+    where
+        Self: Sized,
+    {
+        ensure_font()?;
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, FIGURE_SIZE).into_drawing_area();
+            self.draw(root)?;
+        }
+        Ok(svg)
     }
 }
 
-/// Renders with `draw` into an SVG string.
-fn render_svg<F>(draw: F) -> Result<String, ReportError>
+/// The legend box of every figure, at `position`.
+fn draw_legend<'a, DB, CT>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> Result<(), ReportError>
 where
-    F: FnOnce(DrawingArea<SVGBackend, Shift>) -> Result<(), ReportError>,
+    DB: DrawingBackend + 'a,
+    DB::ErrorType: 'static,
+    CT: CoordTranslate,
 {
-    ensure_font()?;
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, FIGURE_SIZE).into_drawing_area();
-        draw(root)?;
-    }
-    Ok(svg)
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()
+        .map_err(draw_err)
 }
 
 /// A padded [lo, hi] range over finite values; `None` when there are none.
@@ -248,40 +276,36 @@ where
         .map_err(draw_err)?
         .label(format!("h0: x = {:.3}", fit.h0_over_r))
         .legend(|(x, y)| PathElement::new(vec![(x - 10, y), (x + 10, y)], BLACK));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()
-        .map_err(draw_err)?;
+    draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     root.present().map_err(draw_err)
 }
 
-/// Figure (a) as an SVG string.
-pub fn curve_fit_svg(
-    curve: &Curve,
-    norm: &Normalisation,
-    fit: &CurveFit,
-) -> Result<String, ReportError> {
-    let pts = fit_points(curve, norm, &options_of(fit))?;
-    render_svg(|root| draw_curve_fit(root, &pts, fit))
+/// Figure (a): a curve's fit in the fit's coordinates.
+pub struct CurveFitFigure<'a> {
+    pts: FitPoints,
+    fit: &'a CurveFit,
 }
 
-/// Figure (a) written to `path` (`.svg` or `.png`).
-pub fn plot_curve_fit(
-    path: &Path,
-    curve: &Curve,
-    norm: &Normalisation,
-    fit: &CurveFit,
-) -> Result<(), ReportError> {
-    let pts = fit_points(curve, norm, &options_of(fit))?;
-    render_file(
-        path,
-        |root| draw_curve_fit(root, &pts, fit),
-        |root| draw_curve_fit(root, &pts, fit),
-    )
+impl<'a> CurveFitFigure<'a> {
+    pub fn new(
+        curve: &Curve,
+        norm: &Normalisation,
+        fit: &'a CurveFit,
+    ) -> Result<Self, ReportError> {
+        Ok(CurveFitFigure {
+            pts: fit_points(curve, norm, &options_of(fit))?,
+            fit,
+        })
+    }
+}
+
+impl Figure for CurveFitFigure<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), ReportError>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw_curve_fit(root, &self.pts, self.fit)
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -379,31 +403,32 @@ where
                 });
         }
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()
-        .map_err(draw_err)?;
+    draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     root.present().map_err(draw_err)
 }
 
-/// Figure (b) as an SVG string.
-pub fn lateral_svg(curve: &Curve, fit: &CurveFit) -> Result<String, ReportError> {
-    let data = lateral_data(curve, fit.origin_shift_m);
-    render_svg(|root| draw_lateral(root, &data, fit))
+/// Figure (b): a curve's lateral forces with their power laws.
+pub struct LateralFigure<'a> {
+    data: LateralData,
+    fit: &'a CurveFit,
 }
 
-/// Figure (b) written to `path` (`.svg` or `.png`).
-pub fn plot_lateral(path: &Path, curve: &Curve, fit: &CurveFit) -> Result<(), ReportError> {
-    let data = lateral_data(curve, fit.origin_shift_m);
-    render_file(
-        path,
-        |root| draw_lateral(root, &data, fit),
-        |root| draw_lateral(root, &data, fit),
-    )
+impl<'a> LateralFigure<'a> {
+    pub fn new(curve: &Curve, fit: &'a CurveFit) -> Self {
+        LateralFigure {
+            data: lateral_data(curve, fit.origin_shift_m),
+            fit,
+        }
+    }
+}
+
+impl Figure for LateralFigure<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), ReportError>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw_lateral(root, &self.data, self.fit)
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -544,7 +569,12 @@ where
         if i == 0 {
             drawn
                 .label("paper, Eq. 10")
-                .legend(|(x, y)| PathElement::new(vec![(x - 10, y), (x + 10, y)], BLACK));
+                // dashed in the legend as in the plot: two dashes
+                .legend(|(x, y)| {
+                    EmptyElement::at((x, y))
+                        + PathElement::new(vec![(-11, 0), (-3, 0)], BLACK.stroke_width(2))
+                        + PathElement::new(vec![(3, 0), (11, 0)], BLACK.stroke_width(2))
+                });
         }
     }
     for (si, (series, pts)) in table.series.iter().zip(&points).enumerate() {
@@ -574,29 +604,23 @@ where
             }
         }
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()
-        .map_err(draw_err)?;
+    draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     root.present().map_err(draw_err)
 }
 
-/// Figure (c) as an SVG string.
-pub fn k_mu_svg(table: &KMuTable, basis: Basis) -> Result<String, ReportError> {
-    render_svg(|root| draw_k_mu(root, table, basis))
+/// Figure (c): K against μ on one density basis.
+pub struct KMuFigure<'a> {
+    pub table: &'a KMuTable,
+    pub basis: Basis,
 }
 
-/// Figure (c) written to `path` (`.svg` or `.png`).
-pub fn plot_k_mu(path: &Path, table: &KMuTable, basis: Basis) -> Result<(), ReportError> {
-    render_file(
-        path,
-        |root| draw_k_mu(root, table, basis),
-        |root| draw_k_mu(root, table, basis),
-    )
+impl Figure for KMuFigure<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), ReportError>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw_k_mu(root, self.table, self.basis)
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -680,31 +704,27 @@ where
             .label(series.label.clone())
             .legend(move |(x, y)| Circle::new((x, y), 4, color.filled()));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()
-        .map_err(draw_err)?;
+    draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     root.present().map_err(draw_err)
 }
 
-/// (e) [`plot_field`]: mean k ± sd against the swept field of a [`FieldTable`], one line per
+/// (e): mean k ± sd against the swept field of a [`FieldTable`], one line per
 /// series, the field's values multiplied by `x_scale` (e.g. 1/R̃ to plot W/R̃) and labelled
-/// `x_label`. Written to `path` (`.svg` or `.png`).
-pub fn plot_field(
-    path: &Path,
-    table: &FieldTable,
-    x_scale: f64,
-    x_label: &str,
-) -> Result<(), ReportError> {
-    render_file(
-        path,
-        |root| draw_field(root, table, x_scale, x_label),
-        |root| draw_field(root, table, x_scale, x_label),
-    )
+/// `x_label`.
+pub struct FieldFigure<'a> {
+    pub table: &'a FieldTable,
+    /// Factor on the field's values (e.g. 100 for W/R̃ with R̃ = 10 mm).
+    pub x_scale: f64,
+    pub x_label: &'a str,
+}
+
+impl Figure for FieldFigure<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), ReportError>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw_field(root, self.table, self.x_scale, self.x_label)
+    }
 }
 
 /// One line of a multi-curve figure: a label and its (x, y) points in the axes' units.
@@ -722,19 +742,20 @@ pub struct Axes<'a> {
     pub y: &'a str,
 }
 
-/// (d) [`plot_series`]: several curves on linear axes, one colour each (e.g. F_bottom
+/// (d): several curves on linear axes, one colour each (e.g. F_bottom
 /// against h for every run of a sweep, or the normalised collapse F* against x).
-pub fn plot_series(path: &Path, axes: &Axes, series: &[Series]) -> Result<(), ReportError> {
-    render_file(
-        path,
-        |root| draw_series(root, axes, series),
-        |root| draw_series(root, axes, series),
-    )
+pub struct SeriesFigure<'a> {
+    pub axes: &'a Axes<'a>,
+    pub series: &'a [Series],
 }
 
-/// [`plot_series`] as an SVG string.
-pub fn series_svg(axes: &Axes, series: &[Series]) -> Result<String, ReportError> {
-    render_svg(|root| draw_series(root, axes, series))
+impl Figure for SeriesFigure<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), ReportError>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw_series(root, self.axes, self.series)
+    }
 }
 
 fn draw_series<DB: DrawingBackend>(
@@ -778,14 +799,7 @@ where
                 PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
             });
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .position(SeriesLabelPosition::UpperLeft)
-        .draw()
-        .map_err(draw_err)?;
+    draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     root.present().map_err(draw_err)?;
     Ok(())
 }
@@ -874,7 +888,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         for model in [FitModel::Linear, FitModel::Semilog, FitModel::Loglog] {
             let (curve, norm, fit) = fitted(model);
-            let svg = curve_fit_svg(&curve, &norm, &fit).unwrap();
+            let svg = CurveFitFigure::new(&curve, &norm, &fit)
+                .and_then(|f| f.svg())
+                .unwrap();
             assert!(svg.starts_with("<svg") && svg.contains("<text"), "{model}");
             assert!(svg.contains("h0/R"), "the caption names h0");
             assert!(
@@ -882,11 +898,15 @@ mod tests {
                 "x_max leaves samples out"
             );
             let png = dir.path().join(format!("fit-{model}.png"));
-            plot_curve_fit(&png, &curve, &norm, &fit).unwrap();
+            CurveFitFigure::new(&curve, &norm, &fit)
+                .and_then(|f| f.write(&png))
+                .unwrap();
             let bytes = std::fs::read(&png).unwrap();
             assert_eq!(png_size(&bytes), Some(FIGURE_SIZE));
             let file = dir.path().join(format!("fit-{model}.svg"));
-            plot_curve_fit(&file, &curve, &norm, &fit).unwrap();
+            CurveFitFigure::new(&curve, &norm, &fit)
+                .and_then(|f| f.write(&file))
+                .unwrap();
             assert!(std::fs::read_to_string(&file).unwrap().contains("</svg>"));
         }
     }
@@ -894,12 +914,12 @@ mod tests {
     #[test]
     fn lateral_figure_in_svg_and_png() {
         let (curve, _, fit) = fitted(FitModel::Linear);
-        let svg = lateral_svg(&curve, &fit).unwrap();
+        let svg = LateralFigure::new(&curve, &fit).svg().unwrap();
         assert!(svg.contains("tangential") && svg.contains("normal"));
         assert!(svg.contains("2.429"), "the fitted A1 is in the legend");
         let dir = tempfile::tempdir().unwrap();
         let png = dir.path().join("lateral.png");
-        plot_lateral(&png, &curve, &fit).unwrap();
+        LateralFigure::new(&curve, &fit).write(&png).unwrap();
         assert_eq!(png_size(&std::fs::read(&png).unwrap()), Some(FIGURE_SIZE));
     }
 
@@ -907,13 +927,23 @@ mod tests {
     fn k_mu_figure_in_svg_and_png() {
         let table = friction_sweep();
         for basis in [Basis::Bulk, Basis::Material] {
-            let svg = k_mu_svg(&table, basis).unwrap();
+            let svg = KMuFigure {
+                table: &table,
+                basis,
+            }
+            .svg()
+            .unwrap();
             assert!(svg.contains("paper, Eq. 10") && svg.contains("fitted Eq. 10"));
             assert!(svg.contains(basis.label()));
         }
         let dir = tempfile::tempdir().unwrap();
         let png = dir.path().join("k_mu.png");
-        plot_k_mu(&png, &table, Basis::Bulk).unwrap();
+        KMuFigure {
+            table: &table,
+            basis: Basis::Bulk,
+        }
+        .write(&png)
+        .unwrap();
         assert_eq!(png_size(&std::fs::read(&png).unwrap()), Some(FIGURE_SIZE));
     }
 
@@ -922,11 +952,13 @@ mod tests {
         let (mut curve, norm, fit) = fitted(FitModel::Linear);
         let dir = tempfile::tempdir().unwrap();
         assert!(matches!(
-            plot_curve_fit(&dir.path().join("fit.jpg"), &curve, &norm, &fit),
+            CurveFitFigure::new(&curve, &norm, &fit)
+                .and_then(|f| f.write(&dir.path().join("fit.jpg"))),
             Err(ReportError::Format(_))
         ));
         assert!(matches!(
-            plot_curve_fit(&dir.path().join("missing/fit.svg"), &curve, &norm, &fit),
+            CurveFitFigure::new(&curve, &norm, &fit)
+                .and_then(|f| f.write(&dir.path().join("missing/fit.svg"))),
             Err(ReportError::Io { .. })
         ));
         for s in curve.samples.iter_mut() {
@@ -934,15 +966,19 @@ mod tests {
             s.f_lat_tangential_n = 0.0;
         }
         assert!(matches!(
-            lateral_svg(&curve, &fit),
+            LateralFigure::new(&curve, &fit).svg(),
             Err(ReportError::NoData(_))
         ));
         assert!(matches!(
-            curve_fit_svg(&Curve::default(), &norm, &fit),
+            CurveFitFigure::new(&Curve::default(), &norm, &fit).and_then(|f| f.svg()),
             Err(ReportError::Analysis(_))
         ));
         assert!(matches!(
-            k_mu_svg(&k_mu_table(&[]), Basis::Bulk),
+            KMuFigure {
+                table: &k_mu_table(&[]),
+                basis: Basis::Bulk
+            }
+            .svg(),
             Err(ReportError::NoData(_))
         ));
     }

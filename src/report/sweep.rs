@@ -6,11 +6,10 @@
 //! normalised collapse F* = F_bottom/(ρ g S R̃) against x = h/R̃ (Eq. 8); the lateral forces
 //! of the first fitted run on log–log axes (Eqs. 6–7); K against μ with Eq. 10.
 
-use super::plots::{
-    k_mu_svg, lateral_svg, plot_k_mu, plot_lateral, plot_series, series_svg, Axes, Series,
-};
+use super::plots::{Axes, Figure, KMuFigure, LateralFigure, Series, SeriesFigure};
 use super::ReportError;
 use crate::analysis::table::render::html_escape;
+use crate::analysis::table::Table as _;
 use crate::analysis::{k_mu_table, Basis, CurveFit, Normalisation, RunSummary};
 use crate::curve::Curve;
 use crate::spec::RunSpec;
@@ -101,26 +100,32 @@ pub fn write_sweep_report(out: &Path, data: &SweepData) -> Result<ReportFiles, R
     };
     let mut figures = Vec::new();
     let mut sections: Vec<(String, String)> = Vec::new();
+    let force_figure = SeriesFigure {
+        axes: &force_axes,
+        series: &force,
+    };
+    let collapse_figure = SeriesFigure {
+        axes: &collapse_axes,
+        series: &collapse,
+    };
     for ext in ["svg", "png"] {
         let p = out.join(format!("bottom_force.{ext}"));
-        plot_series(&p, &force_axes, &force)?;
+        force_figure.write(&p)?;
         figures.push(p);
         let p = out.join(format!("collapse.{ext}"));
-        plot_series(&p, &collapse_axes, &collapse)?;
+        collapse_figure.write(&p)?;
         figures.push(p);
     }
-    sections.push((force_axes.title.into(), series_svg(&force_axes, &force)?));
-    sections.push((
-        collapse_axes.title.into(),
-        series_svg(&collapse_axes, &collapse)?,
-    ));
+    sections.push((force_axes.title.into(), force_figure.svg()?));
+    sections.push((collapse_axes.title.into(), collapse_figure.svg()?));
 
     if let Some(r) = data.runs.iter().find(|r| r.fit.is_some()) {
         if let Some(fit) = &r.fit {
-            if let Ok(svg) = lateral_svg(&r.curve, fit) {
+            let lateral = LateralFigure::new(&r.curve, fit);
+            if let Ok(svg) = lateral.svg() {
                 for ext in ["svg", "png"] {
                     let p = out.join(format!("lateral.{ext}"));
-                    plot_lateral(&p, &r.curve, fit)?;
+                    lateral.write(&p)?;
                     figures.push(p);
                 }
                 sections.push((format!("lateral forces of run {} ({})", r.id, r.label), svg));
@@ -138,14 +143,18 @@ pub fn write_sweep_report(out: &Path, data: &SweepData) -> Result<ReportFiles, R
     std::fs::write(out.join("k_mu.md"), &k_mu_markdown).map_err(|e| io(out, e))?;
     std::fs::write(out.join("k_mu.csv"), table.to_csv()?).map_err(|e| io(out, e))?;
     for basis in [Basis::Bulk, Basis::Material] {
-        if let Ok(svg) = k_mu_svg(&table, basis) {
+        let figure = KMuFigure {
+            table: &table,
+            basis,
+        };
+        if let Ok(svg) = figure.svg() {
             for ext in ["svg", "png"] {
                 let name = match basis {
                     Basis::Bulk => "bulk",
                     Basis::Material => "material",
                 };
                 let p = out.join(format!("k_mu_{name}.{ext}"));
-                plot_k_mu(&p, &table, basis)?;
+                figure.write(&p)?;
                 figures.push(p);
             }
             sections.push((format!("K against μ, {} basis", basis.label()), svg));

@@ -32,7 +32,7 @@ pub mod render;
 
 use eq10::fit_eq10;
 pub use eq10::{paper_k, paper_k_lg, Branch, Eq10Fit, BRANCH_MU, PAPER_EQ10_HIGH, PAPER_EQ10_LOW};
-pub use render::{field_unit, Format};
+pub use render::{field_unit, Format, Table};
 
 /// The grain–grain friction field of the run spec.
 pub const FRICTION_FIELD: &str = "material.friction_pp";

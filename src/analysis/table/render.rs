@@ -158,13 +158,33 @@ fn stats_md(s: &GroupStats) -> String {
     )
 }
 
-fn to_json_string<T: Serialize>(value: &T) -> Result<String, AnalysisError> {
-    serde_json::to_string_pretty(value).map_err(|e| AnalysisError::Serialise(e.to_string()))
+/// A table in every format: each table writes its markdown and its CSV, JSON comes from its
+/// structure, and [`Table::render`] picks by [`Format`] for the CLI, the API and the report.
+pub trait Table: Serialize {
+    /// A markdown report (mean ± sample standard deviation).
+    fn to_markdown(&self) -> String;
+
+    /// CSV, one line per row, units in the headers.
+    fn to_csv(&self) -> Result<String, AnalysisError>;
+
+    /// Pretty JSON of the whole table, every number at full precision.
+    fn to_json(&self) -> Result<String, AnalysisError> {
+        serde_json::to_string_pretty(self).map_err(|e| AnalysisError::Serialise(e.to_string()))
+    }
+
+    /// The table in `format`.
+    fn render(&self, format: Format) -> Result<String, AnalysisError> {
+        match format {
+            Format::Md => Ok(self.to_markdown()),
+            Format::Csv => self.to_csv(),
+            Format::Json => self.to_json(),
+        }
+    }
 }
 
-impl FieldTable {
+impl Table for FieldTable {
     /// A markdown report: one table per series, mean ± sample std.
-    pub fn to_markdown(&self) -> String {
+    fn to_markdown(&self) -> String {
         let mut s = String::new();
         let _ = writeln!(s, "# K and h0 against `{}`\n", self.field);
         let _ = writeln!(
@@ -189,7 +209,7 @@ impl FieldTable {
     }
 
     /// CSV, one line per (series, value); units in the headers.
-    pub fn to_csv(&self) -> Result<String, AnalysisError> {
+    fn to_csv(&self) -> Result<String, AnalysisError> {
         let mut header = vec![
             "series".to_string(),
             header_with_unit(&self.field, field_unit(&self.field)),
@@ -206,24 +226,11 @@ impl FieldTable {
         }
         out.finish()
     }
-
-    pub fn to_json(&self) -> Result<String, AnalysisError> {
-        to_json_string(self)
-    }
-
-    /// The table in `format`.
-    pub fn render(&self, format: Format) -> Result<String, AnalysisError> {
-        match format {
-            Format::Md => Ok(self.to_markdown()),
-            Format::Csv => self.to_csv(),
-            Format::Json => self.to_json(),
-        }
-    }
 }
 
-impl KMuTable {
+impl Table for KMuTable {
     /// A markdown report: per series the K(μ) rows and the Eq. 10 fits beside the paper's.
-    pub fn to_markdown(&self) -> String {
+    fn to_markdown(&self) -> String {
         let mut s = String::new();
         let _ = writeln!(s, "# K(μ) table\n");
         let _ = writeln!(
@@ -283,6 +290,32 @@ impl KMuTable {
         s
     }
 
+    /// CSV of the rows, one line per (series, μ); units in the headers.
+    fn to_csv(&self) -> Result<String, AnalysisError> {
+        let mut header = vec!["series".to_string(), "mu_pp [1]".to_string()];
+        header.extend(STATS_CSV_HEADERS.iter().map(|h| h.to_string()));
+        header.extend(
+            ["K_paper [1]", "K_fit_material [1]", "K_fit_bulk [1]"]
+                .iter()
+                .map(|h| h.to_string()),
+        );
+        let mut out = CsvText::new();
+        out.row(&header)?;
+        for series in &self.series {
+            for row in &series.rows {
+                let mut fields = vec![series.label.clone(), format!("{}", row.mu)];
+                fields.extend(stats_csv(&row.stats));
+                fields.push(format!("{}", row.k_lg_paper));
+                fields.push(num(row.k_lg_fit));
+                fields.push(num(row.k_lg_bulk_fit));
+                out.row(&fields)?;
+            }
+        }
+        out.finish()
+    }
+}
+
+impl KMuTable {
     /// HTML tables (for the sweep report): per series the K(μ) rows and the Eq. 10 fits
     /// beside the paper's, the same cells as [`KMuTable::to_markdown`].
     pub fn to_html(&self) -> String {
@@ -389,30 +422,6 @@ impl KMuTable {
         s
     }
 
-    /// CSV of the rows, one line per (series, μ); units in the headers.
-    pub fn to_csv(&self) -> Result<String, AnalysisError> {
-        let mut header = vec!["series".to_string(), "mu_pp [1]".to_string()];
-        header.extend(STATS_CSV_HEADERS.iter().map(|h| h.to_string()));
-        header.extend(
-            ["K_paper [1]", "K_fit_material [1]", "K_fit_bulk [1]"]
-                .iter()
-                .map(|h| h.to_string()),
-        );
-        let mut out = CsvText::new();
-        out.row(&header)?;
-        for series in &self.series {
-            for row in &series.rows {
-                let mut fields = vec![series.label.clone(), format!("{}", row.mu)];
-                fields.extend(stats_csv(&row.stats));
-                fields.push(format!("{}", row.k_lg_paper));
-                fields.push(num(row.k_lg_fit));
-                fields.push(num(row.k_lg_bulk_fit));
-                out.row(&fields)?;
-            }
-        }
-        out.finish()
-    }
-
     /// CSV of the Eq. 10 fits, one line per (series, basis, branch).
     pub fn eq10_csv(&self) -> Result<String, AnalysisError> {
         let header: Vec<String> = [
@@ -454,18 +463,5 @@ impl KMuTable {
             }
         }
         out.finish()
-    }
-
-    pub fn to_json(&self) -> Result<String, AnalysisError> {
-        to_json_string(self)
-    }
-
-    /// The table in `format`.
-    pub fn render(&self, format: Format) -> Result<String, AnalysisError> {
-        match format {
-            Format::Md => Ok(self.to_markdown()),
-            Format::Csv => self.to_csv(),
-            Format::Json => self.to_json(),
-        }
     }
 }
