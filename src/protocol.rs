@@ -67,6 +67,30 @@ pub struct SweepSpecBody {
     /// Simulate every run even when a result of the same spec is cached.
     #[serde(default)]
     recompute: bool,
+    /// Seeds per grid point until the mean's 95% interval is narrow enough (no `bed.seed`
+    /// axis in `grid` then).
+    #[serde(default)]
+    replicates: Option<ReplicatesBody>,
+}
+
+/// `replicates` of a sweep body: seeds `bed.seed`, `bed.seed + 1`, … per grid point until the
+/// Student-t 95% interval of the mean of `target` is at most `rel_ci` of the mean.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)] // the schema only, as SweepSpecBody
+pub struct ReplicatesBody {
+    /// `k` (the second slope), `K` (lg k) or `h0` (h0/R̃).
+    #[schema(pattern = "^(k|K|h0)$")]
+    target: String,
+    /// Wanted half-width of the 95% interval relative to |mean|, in (0, 1).
+    #[schema(exclusive_minimum = 0.0, exclusive_maximum = 1.0)]
+    rel_ci: f64,
+    /// Seeds queued at first (default 3), at least 2.
+    #[schema(minimum = 2)]
+    min: Option<u64>,
+    /// Most seeds a point may have (default 12), min..=100.
+    #[schema(minimum = 2, maximum = 100)]
+    max: Option<u64>,
 }
 
 /// `POST /sweeps` answer (201).

@@ -37,6 +37,114 @@ pub struct SweepSpec {
     /// Simulate again even when a run's parameter hash already has a result.
     #[serde(default)]
     pub recompute: bool,
+    /// Seeds per grid point until the mean's 95% interval is narrow enough, instead of a
+    /// `bed.seed` axis (README "Replicates to a target error bar").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replicates: Option<Replicates>,
+}
+
+/// `[replicates]`: each grid point is run with seeds `bed.seed`, `bed.seed + 1`, … until the
+/// 95% interval of the mean of `target` is at most `rel_ci` of the mean, with at least `min`
+/// and at most `max` seeds (crate::analysis::replicates).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Replicates {
+    /// What must be precise: `k` (the second slope), `K` (lg k) or `h0` (h0/R̃).
+    pub target: ReplicateTarget,
+    /// Wanted 95% CI half-width of the mean, relative to |mean| (0.05: ±5%).
+    pub rel_ci: f64,
+    /// Seeds queued at first (and the fewest with which the target counts as met), ≥ 2.
+    #[serde(default = "default_min_replicates")]
+    pub min: usize,
+    /// Most seeds a point may have.
+    #[serde(default = "default_max_replicates")]
+    pub max: usize,
+}
+
+/// The measure `[replicates]` makes precise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ReplicateTarget {
+    /// The second slope k of F* against x.
+    #[serde(rename = "k")]
+    Slope,
+    /// K = lg k.
+    #[serde(rename = "K")]
+    SlopeLg,
+    /// h0/R̃.
+    #[serde(rename = "h0")]
+    Breakpoint,
+}
+
+impl ReplicateTarget {
+    /// The target's value in a run's fit (`None` without a fit or, for K, with k ≤ 0).
+    pub fn of(self, fit: &crate::analysis::fit::CurveFit) -> Option<f64> {
+        match self {
+            ReplicateTarget::Slope => Some(fit.slope),
+            ReplicateTarget::SlopeLg => fit.k_lg,
+            ReplicateTarget::Breakpoint => Some(fit.h0_over_r),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ReplicateTarget::Slope => "k",
+            ReplicateTarget::SlopeLg => "K",
+            ReplicateTarget::Breakpoint => "h0",
+        }
+    }
+}
+
+fn default_min_replicates() -> usize {
+    3
+}
+
+fn default_max_replicates() -> usize {
+    12
+}
+
+/// The seed field: replicates vary it.
+const SEED_FIELD: &str = "bed.seed";
+
+/// Most seeds a point may ask for.
+pub const MAX_REPLICATES: usize = 100;
+
+impl Replicates {
+    /// The rule for the decisions of crate::analysis::replicates.
+    pub fn rule(&self) -> crate::analysis::replicates::Rule {
+        crate::analysis::replicates::Rule {
+            rel_ci: self.rel_ci,
+            min: self.min,
+            max: self.max,
+        }
+    }
+
+    fn check(&self, grid: &BTreeMap<String, Vec<Value>>) -> Result<(), SweepError> {
+        if !(self.rel_ci.is_finite() && self.rel_ci > 0.0 && self.rel_ci < 1.0) {
+            return Err(SweepError::new(
+                "replicates.rel_ci",
+                "must lie in (0, 1): the 95% interval's half-width relative to the mean",
+            ));
+        }
+        if self.min < 2 {
+            return Err(SweepError::new(
+                "replicates.min",
+                "must be at least 2: an interval needs two seeds",
+            ));
+        }
+        if self.max < self.min || self.max > MAX_REPLICATES {
+            return Err(SweepError::new(
+                "replicates.max",
+                format!("must lie in min..={MAX_REPLICATES} (min = {})", self.min),
+            ));
+        }
+        if grid.keys().any(|k| k.split('+').any(|p| p == SEED_FIELD)) {
+            return Err(SweepError::new(
+                format!("grid.\"{SEED_FIELD}\""),
+                "with [replicates] the seeds are the replicates: drop the bed.seed axis",
+            ));
+        }
+        Ok(())
+    }
 }
 
 fn empty_object() -> Value {
@@ -193,6 +301,19 @@ impl SweepSpec {
             }
         }
         let n = self.run_count();
+        if let Some(r) = &self.replicates {
+            r.check(&self.grid)?;
+            let worst = n.saturating_mul(r.max);
+            if worst > max_runs {
+                return Err(SweepError::new(
+                    "replicates.max",
+                    format!(
+                        "{n} grid points × {} seeds is {worst} runs at worst, more than the limit of {max_runs}",
+                        r.max
+                    ),
+                ));
+            }
+        }
         if n > max_runs {
             return Err(SweepError::new(
                 "grid",
@@ -214,44 +335,91 @@ impl SweepSpec {
                 }
             }
         }
-        // Every combination.
-        let keys: Vec<&String> = self.grid.keys().collect();
+        // Every combination (with [replicates]: its first `min` seeds).
         let mut runs = Vec::with_capacity(n);
-        for index in 0..n {
-            let mut rem = index;
-            let mut choice = vec![0usize; keys.len()];
-            for (k, key) in keys.iter().enumerate().rev() {
-                let len = self.grid[*key].len();
-                choice[k] = rem % len;
-                rem /= len;
+        for point in 0..n {
+            match &self.replicates {
+                None => runs.push(self.point_run(point, point, None)?),
+                Some(r) => {
+                    for i in 0..r.min {
+                        runs.push(self.replicate(point, i)?);
+                    }
+                }
             }
-            let mut doc = self.base.clone();
-            let mut params = BTreeMap::new();
-            for (k, key) in keys.iter().enumerate() {
-                let v = self.grid[*key][choice[k]].clone();
-                crate::dotted::set_paths(&mut doc, key, &v)
-                    .map_err(|rule| SweepError::new(format!("grid.\"{key}\""), rule))?;
-                params.insert((*key).clone(), v);
-            }
-            let raw = raw_from_value(&doc, |p| format!("run {index} ({p})"))?;
-            let spec = RunSpec::from_raw(raw).map_err(|e| {
-                let field = e.field().unwrap_or("");
-                let name = match keys.iter().position(|k| k.split('+').any(|p| p == field)) {
-                    Some(k) => format!("grid.\"{}\"[{}]", keys[k], choice[k]),
-                    None => format!("base.{field}"),
-                };
-                SweepError::new(
-                    name,
-                    format!("{} (in run {index}: {})", rule_of(&e), describe(&params)),
-                )
-            })?;
-            runs.push(SweepRun {
-                index,
-                params,
-                spec,
-            });
         }
         Ok(runs)
+    }
+
+    /// Replicate `i` (0-based) of grid point `point` of a sweep with [replicates]: run index
+    /// `point × max + i`, seed `base.bed.seed + i`. Deterministic in the point, so a
+    /// resubmitted sweep asks for the same runs and the cache answers them.
+    pub fn replicate(&self, point: usize, i: usize) -> Result<SweepRun, SweepError> {
+        let r = self
+            .replicates
+            .as_ref()
+            .ok_or_else(|| SweepError::new("replicates", "this sweep has no [replicates]"))?;
+        let base = raw_from_value(&self.base, |path| format!("base.{path}"))?;
+        let seed = base.bed.seed.checked_add(i as u64).ok_or_else(|| {
+            SweepError::new("base.bed.seed", "too large for the seeds of its replicates")
+        })?;
+        self.point_run(point * r.max + i, point, Some(seed))
+    }
+
+    /// The grid point of a run index (with [replicates], index / max).
+    pub fn point_of(&self, index: usize) -> usize {
+        match &self.replicates {
+            Some(r) => index / r.max,
+            None => index,
+        }
+    }
+
+    /// The run of grid point `point` (its position in the Cartesian product), stored at
+    /// `index`, with `bed.seed` set to `seed` when given.
+    fn point_run(
+        &self,
+        index: usize,
+        point: usize,
+        seed: Option<u64>,
+    ) -> Result<SweepRun, SweepError> {
+        let keys: Vec<&String> = self.grid.keys().collect();
+        let mut rem = point;
+        let mut choice = vec![0usize; keys.len()];
+        for (k, key) in keys.iter().enumerate().rev() {
+            let len = self.grid[*key].len();
+            choice[k] = rem % len;
+            rem /= len;
+        }
+        let mut doc = self.base.clone();
+        let mut params = BTreeMap::new();
+        for (k, key) in keys.iter().enumerate() {
+            let v = self.grid[*key][choice[k]].clone();
+            crate::dotted::set_paths(&mut doc, key, &v)
+                .map_err(|rule| SweepError::new(format!("grid.\"{key}\""), rule))?;
+            params.insert((*key).clone(), v);
+        }
+        if let Some(seed) = seed {
+            let v = Value::from(seed);
+            crate::dotted::set_path(&mut doc, SEED_FIELD, v.clone())
+                .map_err(|rule| SweepError::new("base.bed", rule))?;
+            params.insert(SEED_FIELD.to_string(), v);
+        }
+        let raw = raw_from_value(&doc, |p| format!("run {index} ({p})"))?;
+        let spec = RunSpec::from_raw(raw).map_err(|e| {
+            let field = e.field().unwrap_or("");
+            let name = match keys.iter().position(|k| k.split('+').any(|p| p == field)) {
+                Some(k) => format!("grid.\"{}\"[{}]", keys[k], choice[k]),
+                None => format!("base.{field}"),
+            };
+            SweepError::new(
+                name,
+                format!("{} (in run {index}: {})", rule_of(&e), describe(&params)),
+            )
+        })?;
+        Ok(SweepRun {
+            index,
+            params,
+            spec,
+        })
     }
 }
 
@@ -296,6 +464,83 @@ intruder = { radius = 0.0045, height = 0.008, velocity = 0.05 }
 "material.friction_pp" = [0.1, 0.2, 0.3]
 "bed.seed" = [1, 2]
 "#;
+
+    const REPLICATED: &str = r#"
+name = "r"
+[base]
+bed = { width = 0.026, length = 0.026, height = 0.022, seed = 8 }
+intruder = { radius = 0.0045, height = 0.008, velocity = 0.05 }
+[grid]
+"material.friction_pp" = [0.2, 0.8]
+[replicates]
+target = "K"
+rel_ci = 0.05
+min = 3
+max = 7
+"#;
+
+    #[test]
+    fn replicates_start_with_min_seeds_per_point_at_fixed_indices() {
+        let s = SweepSpec::from_toml(REPLICATED).unwrap();
+        let runs = s.expand(DEFAULT_MAX_RUNS).unwrap();
+        let got: Vec<(usize, f64, u64)> = runs
+            .iter()
+            .map(|r| {
+                (
+                    r.index,
+                    r.spec.material.friction_pp.get(),
+                    r.spec.raw().bed.seed,
+                )
+            })
+            .collect();
+        assert_eq!(
+            got,
+            vec![
+                (0, 0.2, 8),
+                (1, 0.2, 9),
+                (2, 0.2, 10),
+                (7, 0.8, 8),
+                (8, 0.8, 9),
+                (9, 0.8, 10)
+            ]
+        );
+        assert_eq!(runs[4].params["bed.seed"], Value::from(9u64));
+        // a further seed is a function of (point, i): the same spec, the same run
+        let fourth = s.replicate(1, 3).unwrap();
+        assert_eq!((fourth.index, fourth.spec.raw().bed.seed), (10, 11));
+        assert_eq!(fourth.spec.hash(), s.replicate(1, 3).unwrap().spec.hash());
+        assert_eq!((s.point_of(10), s.point_of(6)), (1, 0));
+        assert_eq!(s.replicates.unwrap().target, ReplicateTarget::SlopeLg);
+    }
+
+    #[test]
+    fn replicate_rules_name_their_field() {
+        let cases = [
+            ("rel_ci = 0.05", "rel_ci = 1.5", "replicates.rel_ci"),
+            ("min = 3", "min = 1", "replicates.min"),
+            ("max = 7", "max = 2", "replicates.max"),
+            ("max = 7", "max = 101", "replicates.max"),
+            (
+                "[grid]",
+                "[grid]\n\"bed.seed\" = [1, 2]",
+                "grid.\"bed.seed\"",
+            ),
+            ("target = \"K\"", "target = \"slope\"", "replicates.target"),
+        ];
+        for (from, to, field) in cases {
+            let text = REPLICATED.replace(from, to);
+            let err = SweepSpec::from_toml(&text)
+                .and_then(|s| s.expand(DEFAULT_MAX_RUNS))
+                .unwrap_err();
+            assert_eq!(err.field, field, "{to}: {err}");
+        }
+        // the worst case counts against the run limit
+        let err = SweepSpec::from_toml(REPLICATED)
+            .unwrap()
+            .expand(10)
+            .unwrap_err();
+        assert_eq!(err.field, "replicates.max", "{err}");
+    }
 
     #[test]
     fn expands_in_a_fixed_order() {

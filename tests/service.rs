@@ -1321,6 +1321,78 @@ fn runs_beyond_the_servers_budget_are_refused_at_submit() {
     assert!(v["rule"].as_str().unwrap().contains("GB"), "{v}");
 }
 
+#[test]
+fn replicates_are_queued_only_where_the_interval_is_still_too_wide() {
+    // Two friction values on the tiny bed, seeds from 8, the target h0 within ±30% (95%).
+    // Seeds 8–10 give h0/R̃ = 0.917, 0.917, 0.917 at μ = 0.8 (met at min = 3) and 0.583,
+    // 0.805, 0.917 at μ = 0.2 (±55%): only μ = 0.2 gets more seeds, as many as its scatter
+    // asks for, up to max = 5. Real runs; the same spec gives the same numbers every time.
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("replicates", &[]);
+    let mut spec = base(0.05);
+    spec["bed"]["seed"] = json!(8);
+    let sweep = json!({ "name": "precise", "base": spec,
+                        "grid": { "material.friction_pp": [0.2, 0.8] },
+                        "replicates": { "target": "h0", "rel_ci": 0.3, "min": 3, "max": 5 } });
+    let (code, v) = srv.post("/api/v1/sweeps", &srv.submit, &sweep);
+    assert_eq!(
+        (code, v["runs"].clone()),
+        (201, json!(6)),
+        "min seeds per point first: {v}"
+    );
+    let id = v["id"].as_i64().unwrap();
+    let _w1 = srv.worker("w1", &[]);
+    let _w2 = srv.worker("w2", &[]);
+    let v = srv.wait_sweep(id, 300, all_settled);
+    let runs = srv.runs(id);
+    let seeds = |mu: f64| -> Vec<i64> {
+        runs.iter()
+            .filter(|r| r["params"]["material.friction_pp"] == json!(mu))
+            .map(|r| r["params"]["bed.seed"].as_i64().unwrap())
+            .collect()
+    };
+    assert_eq!(
+        seeds(0.8),
+        vec![8, 9, 10],
+        "met at min: nothing more queued ({v})"
+    );
+    assert_eq!(
+        seeds(0.2),
+        vec![8, 9, 10, 11, 12],
+        "more seeds, up to max ({v})"
+    );
+    assert_eq!(n(&v, "done"), 8, "{v}");
+    // The same sweep again: every run, the extra seeds included, comes from the cache.
+    let (code, again) = srv.post("/api/v1/sweeps", &srv.submit, &sweep);
+    assert_eq!(code, 201, "{again}");
+    let id2 = again["id"].as_i64().unwrap();
+    let v2 = srv.wait_sweep(id2, 60, all_settled);
+    assert_eq!(n(&v2, "done"), 8, "{v2}");
+    let again_runs = srv.runs(id2);
+    assert_eq!(again_runs.len(), 8, "{v2}");
+    assert!(
+        again_runs.iter().all(|r| r["cached"] == json!(true)),
+        "{again_runs:?}"
+    );
+    // A seed axis beside [replicates] is refused with the field and the rule.
+    let mut bad = sweep.clone();
+    bad["grid"]["bed.seed"] = json!([1, 2]);
+    let (code, e) = srv.post("/api/v1/sweeps", &srv.submit, &bad);
+    assert_eq!(
+        (code, e["field"].clone()),
+        (422, json!("grid.\"bed.seed\"")),
+        "{e}"
+    );
+    let mut bad = sweep.clone();
+    bad["replicates"]["rel_ci"] = json!(0.0);
+    let (code, e) = srv.post("/api/v1/sweeps", &srv.submit, &bad);
+    assert_eq!(
+        (code, e["field"].clone()),
+        (422, json!("replicates.rel_ci")),
+        "{e}"
+    );
+}
+
 /// The database's size with its write-ahead log folded in: the server is stopped (a clean
 /// shutdown checkpoints the log into the file), measured and started again.
 fn settled_db_bytes(srv: &mut Server) -> u64 {
@@ -1566,6 +1638,10 @@ fn dashboard_in_a_headless_browser_shows_the_sweep_and_draws_the_charts() {
     let kmu = &kmu[..kmu.find("</svg>").unwrap()];
     assert!(kmu.contains("paper, Eq. 10"), "{kmu}");
     assert!(kmu.contains("class=\"line\""), "Eq. 10 is drawn: {kmu}");
+    assert!(
+        dom.contains("no seed still to run"),
+        "the sweep is finished: {dom}"
+    );
     // Axis ticks are round numbers: evenly spaced by 1, 2 or 5 × 10^k.
     for chart in ["id=\"curve\"", "id=\"kmu\""] {
         let svg = &dom[dom.find(chart).unwrap()..];

@@ -31,6 +31,57 @@ pub struct LineFit {
     pub n: usize,
 }
 
+/// Fits a straight line by weighted least squares, minimising Σ w_i (v_i − c − a u_i)²;
+/// `None` with fewer than 2 points, weights not all positive and finite, or all u equal.
+/// Standard errors from the weighted residuals, σ̂² = Σ w r² / (m − 2) for m points:
+/// se(a) = √(σ̂² / S_uu), se(c) = √(σ̂² (1/Σw + ū²/S_uu)), S_uu = Σ w (u − ū)², ū, v̄ the
+/// weighted means; R² = 1 − Σ w r² / Σ w (v − v̄)². With unit weights this is [`fit_line`].
+pub fn fit_line_weighted(u: &[f64], v: &[f64], w: &[f64]) -> Option<LineFit> {
+    let n = u.len().min(v.len()).min(w.len());
+    if n < 2 || w[..n].iter().any(|x| !(x.is_finite() && *x > 0.0)) {
+        return None;
+    }
+    let sw: f64 = w[..n].iter().sum();
+    let u_mean = (0..n).map(|i| w[i] * u[i]).sum::<f64>() / sw;
+    let v_mean = (0..n).map(|i| w[i] * v[i]).sum::<f64>() / sw;
+    let (mut suu, mut suv, mut svv) = (0.0, 0.0, 0.0);
+    for i in 0..n {
+        let (du, dv) = (u[i] - u_mean, v[i] - v_mean);
+        suu += w[i] * du * du;
+        suv += w[i] * du * dv;
+        svv += w[i] * dv * dv;
+    }
+    let scale = u[..n]
+        .iter()
+        .fold(0.0f64, |m, x| m.max(x.abs()))
+        .max(1e-300);
+    if not_above(suu, 1e-24 * scale * scale * sw) {
+        return None;
+    }
+    let slope = suv / suu;
+    let intercept = v_mean - slope * u_mean;
+    let rss: f64 = (0..n)
+        .map(|i| w[i] * (v[i] - intercept - slope * u[i]).powi(2))
+        .sum();
+    let (slope_stderr, intercept_stderr) = if n > 2 {
+        let s2 = rss / (n as f64 - 2.0);
+        (
+            Some((s2 / suu).max(0.0).sqrt()),
+            Some((s2 * (1.0 / sw + u_mean * u_mean / suu)).max(0.0).sqrt()),
+        )
+    } else {
+        (None, None)
+    };
+    Some(LineFit {
+        slope,
+        intercept,
+        slope_stderr,
+        intercept_stderr,
+        r2: r_squared(rss, svv),
+        n,
+    })
+}
+
 /// Fits a straight line; `None` with fewer than 2 points or when all u are equal.
 /// Inputs are assumed finite (callers filter).
 pub fn fit_line(u: &[f64], v: &[f64]) -> Option<LineFit> {
@@ -99,6 +150,10 @@ pub struct Summary {
     /// `None` for fewer than two values.
     pub std: Option<f64>,
     pub count: usize,
+    /// Half-width of the Student-t 95% interval of the mean, t(0.975, n − 1) · std / √n;
+    /// `None` for fewer than two values.
+    #[serde(default)]
+    pub ci95: Option<f64>,
 }
 
 impl Summary {
@@ -120,6 +175,7 @@ impl Summary {
             mean: Some(mean),
             std,
             count: n,
+            ci95: std.zip(t975(n - 1)).map(|(s, t)| t * s / (n as f64).sqrt()),
         }
     }
 }
@@ -146,9 +202,58 @@ pub fn seed_from_values(tag: u64, values: impl IntoIterator<Item = f64>) -> u64 
     h
 }
 
+/// The two-sided 95% quantile of Student's t with `df` degrees of freedom, t(0.975, df);
+/// `None` for df = 0. Tabulated to df = 30 (to 3 decimals), then the Cornish–Fisher
+/// expansion t ≈ z + (z³ + z)/(4 df) + (5z⁵ + 16z³ + 3z)/(96 df²) (error below 0.001 there).
+pub fn t975(df: usize) -> Option<f64> {
+    const TABLE: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    const Z: f64 = 1.959_964;
+    match df {
+        0 => None,
+        1..=30 => Some(TABLE[df - 1]),
+        _ => {
+            let (z3, d) = (Z * Z * Z, df as f64);
+            Some(
+                Z + (z3 + Z) / (4.0 * d)
+                    + (5.0 * z3 * Z * Z + 16.0 * z3 + 3.0 * Z) / (96.0 * d * d),
+            )
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn weighted_line_with_unit_weights_is_the_plain_fit_and_weights_count_as_repeats() {
+        let u = [0.1, 0.2, 0.3, 0.45];
+        let v = [7.4, 11.5, 15.0, 21.9];
+        let plain = fit_line(&u, &v).unwrap();
+        let unit = fit_line_weighted(&u, &v, &[1.0; 4]).unwrap();
+        assert!((plain.slope - unit.slope).abs() < 1e-12);
+        assert!((plain.intercept - unit.intercept).abs() < 1e-12);
+        assert!((plain.slope_stderr.unwrap() - unit.slope_stderr.unwrap()).abs() < 1e-12);
+        // a weight of 2 pulls the line as a repeated point does
+        let w = fit_line_weighted(&u, &v, &[2.0, 1.0, 1.0, 1.0]).unwrap();
+        let rep = fit_line(&[0.1, 0.1, 0.2, 0.3, 0.45], &[7.4, 7.4, 11.5, 15.0, 21.9]).unwrap();
+        assert!((w.slope - rep.slope).abs() < 1e-12 && (w.intercept - rep.intercept).abs() < 1e-12);
+        assert!(fit_line_weighted(&u, &v, &[1.0, 0.0, 1.0, 1.0]).is_none());
+    }
+
+    #[test]
+    fn t_quantiles_match_the_table_and_approach_the_normal() {
+        assert_eq!(t975(0), None);
+        assert_eq!(t975(2), Some(4.303));
+        // the tail formula against the tabulated df = 30 and the known t(0.975, 60) = 2.000
+        assert!((t975(31).unwrap() - 2.040).abs() < 0.002);
+        assert!((t975(60).unwrap() - 2.000).abs() < 0.002);
+        assert!((t975(100_000).unwrap() - 1.960).abs() < 1e-3);
+    }
     use crate::rng::SplitMix64;
 
     #[test]

@@ -687,6 +687,15 @@ async fn create_sweep(
     check_budget(&st.cfg, &runs)?;
     let (id, cached) = st.store.create_sweep(&spec, &runs).await?;
     tracing::info!(sweep = id, runs = runs.len(), cached, "sweep created");
+    if spec.replicates.is_some() && cached > 0 {
+        // points whose first seeds all came from the cache are decided now: no completion
+        // will come to decide them
+        for point in 0..spec.run_count() {
+            if let Err(e) = replicate_point(&st, id, &spec, point).await {
+                tracing::warn!(sweep = id, point, error = %e, "replicates: could not decide");
+            }
+        }
+    }
     Ok((
         StatusCode::CREATED,
         Json(SweepCreated {
@@ -1310,11 +1319,90 @@ async fn complete(
         .complete(&lease, &metrics, &fit, &b.curve_csv)
         .await?;
     tracing::info!(run = run_id, result = result_id, "run done");
+    more_replicates(&st, run_id).await;
     Ok(Json(CompleteReply {
         run_id,
         result_id,
         state: RunState::Done,
     }))
+}
+
+/// After a run of a sweep with `[replicates]` ended: decides for its grid point (the
+/// analysis' `replicates::decide`) and queues the further seeds it asks for. Seeds answered
+/// from the cache end at once, so it decides again until a seed is queued or the point is
+/// met or exhausted. The completion stands whatever happens here: errors are logged.
+async fn more_replicates(st: &AppState, run_id: i64) {
+    if let Err(e) = try_more_replicates(st, run_id).await {
+        tracing::warn!(run = run_id, error = %e, "replicates: could not decide");
+    }
+}
+
+async fn try_more_replicates(st: &AppState, run_id: i64) -> ApiResult<()> {
+    let run = st.store.get_run(run_id).await?;
+    let row = st.store.get_sweep(run.sweep_id).await?;
+    if row.state != "active" {
+        return Ok(());
+    }
+    let sweep = crate::sweep::SweepSpec::from_json(&row.spec_json)
+        .map_err(|e| ApiError::Internal(e.to_string()))?;
+    if sweep.replicates.is_none() {
+        return Ok(());
+    }
+    let point = sweep.point_of(run.idx as usize);
+    replicate_point(st, run.sweep_id, &sweep, point).await
+}
+
+/// Decides grid point `point` of sweep `sweep_id` and queues the seeds it asks for (see
+/// [`more_replicates`]).
+async fn replicate_point(
+    st: &AppState,
+    sweep_id: i64,
+    sweep: &crate::sweep::SweepSpec,
+    point: usize,
+) -> ApiResult<()> {
+    use crate::analysis::replicates::{decide, Decision};
+    let Some(rep) = sweep.replicates else {
+        return Ok(());
+    };
+    let (lo, hi) = ((point * rep.max) as i64, ((point + 1) * rep.max) as i64);
+    loop {
+        let runs = st.store.runs_in_range(sweep_id, lo, hi).await?;
+        let open = runs
+            .iter()
+            .filter(|(_, s, _)| matches!(s, RunState::Queued | RunState::Leased))
+            .count();
+        let values = runs.iter().filter_map(|(_, s, fit)| {
+            let fit: crate::analysis::fit::CurveFit =
+                serde_json::from_str(fit.as_deref().filter(|_| *s == RunState::Done)?).ok()?;
+            rep.target.of(&fit)
+        });
+        let done = crate::analysis::stats::Summary::of(values);
+        let next = runs.iter().map(|r| r.0 - lo + 1).max().unwrap_or(0) as usize;
+        match decide(&done, open, next, &rep.rule()) {
+            Decision::More(k) => {
+                let more = (next..next + k)
+                    .map(|i| sweep.replicate(point, i))
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(ApiError::Invalid)?;
+                let cached = st.store.add_runs(sweep_id, &more, sweep.recompute).await?;
+                tracing::info!(
+                    sweep = sweep_id,
+                    point,
+                    seeds = more.len(),
+                    cached,
+                    n = done.count,
+                    "replicates: target not met, more seeds queued"
+                );
+                if cached < more.len() {
+                    return Ok(());
+                }
+            }
+            d => {
+                tracing::info!(sweep = sweep_id, point, n = done.count, decision = ?d, "replicates");
+                return Ok(());
+            }
+        }
+    }
 }
 
 /// Report a failed attempt: the run is queued again, or failed after `--max-attempts`.
@@ -1328,8 +1416,13 @@ async fn fail(
     body: Body,
 ) -> ApiResult<Json<RunStateReply>> {
     let b: FailRequest = read_json(body, st.cfg.max_body_bytes).await?;
+    let run_id = st.store.lease_run(&lease).await?.0;
     let state = st.store.fail(&lease, &b.error, st.cfg.max_attempts).await?;
     tracing::warn!(error = %b.error, %state, "run attempt failed");
+    if state == RunState::Failed {
+        // a seed failed for good: its point may need another
+        more_replicates(&st, run_id).await;
+    }
     Ok(Json(RunStateReply { state }))
 }
 

@@ -335,6 +335,27 @@ fn plan(file: &Path, rate: f64, cores: usize) -> Result<()> {
         hours(plan.total_particle_steps()),
         rate
     );
+    if let Some(r) = &sweep.replicates {
+        // the worst case: every point runs to max seeds
+        let worst: Vec<demsweep::sweep::SweepRun> = (0..sweep.run_count())
+            .flat_map(|p| (0..r.max).map(move |i| (p, i)))
+            .map(|(p, i)| sweep.replicate(p, i))
+            .collect::<Result<_, _>>()?;
+        let w = demsweep::sweep::Plan::of(&worst);
+        println!(
+            "replicates ({} within ±{}% at 95%, {}–{} seeds a point): the {} runs above first, \
+             at worst {} runs, {} beds: {:.2e} particle-steps, about {:.1} hours on {cores} cores",
+            r.target.name(),
+            r.rel_ci * 100.0,
+            r.min,
+            r.max,
+            runs.len(),
+            worst.len(),
+            w.beds,
+            w.total_particle_steps(),
+            hours(w.total_particle_steps()),
+        );
+    }
     Ok(())
 }
 

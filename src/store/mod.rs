@@ -356,6 +356,22 @@ impl Store {
         .fetch_one(&mut *tx)
         .await?
         .try_get(0)?;
+        let cached = Self::insert_runs(&mut tx, sweep_id, runs, spec.recompute, now).await?;
+        tx.commit().await?;
+        Ok((sweep_id, cached))
+    }
+
+    /// Inserts runs of sweep `sweep_id` (answered from the cache where a result of the same
+    /// identity exists, unless `recompute`); a run whose index the sweep already has is
+    /// skipped (two completions that both ask for a point's next seed add it once). Returns
+    /// how many came from the cache.
+    async fn insert_runs(
+        tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+        sweep_id: i64,
+        runs: &[SweepRun],
+        recompute: bool,
+        now: i64,
+    ) -> Result<usize> {
         // the runs' identities, their specs once per hash (a resubmitted sweep stores no
         // second copy) and the cached results, in batches of multi-row statements: a
         // 10,000-run sweep is a few dozen statements, not 30,000
@@ -369,8 +385,8 @@ impl Store {
                 row.push_bind(hash.clone())
                     .push_bind(run.spec.canonical_json());
             });
-            specs.build().execute(&mut *tx).await?;
-            if !spec.recompute {
+            specs.build().execute(&mut **tx).await?;
+            if !recompute {
                 // the newest result of each identity (spec hash, solver version)
                 let mut lookup = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
                     "SELECT spec_hash, solver_version, max(id) FROM results \
@@ -380,7 +396,7 @@ impl Store {
                     row.push_bind(hash.clone()).push_bind(*solver);
                 });
                 lookup.push(") GROUP BY spec_hash, solver_version");
-                for row in lookup.build().fetch_all(&mut *tx).await? {
+                for row in lookup.build().fetch_all(&mut **tx).await? {
                     cache.insert((row.try_get(0)?, row.try_get(1)?), row.try_get(2)?);
                 }
             }
@@ -388,7 +404,7 @@ impl Store {
         let mut cached = 0;
         for (batch, ids) in runs.chunks(BATCH_ROWS).zip(identities.chunks(BATCH_ROWS)) {
             let mut insert = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
-                "INSERT INTO runs (sweep_id, idx, params_json, spec_hash, solver_version, state, \
+                "INSERT OR IGNORE INTO runs (sweep_id, idx, params_json, spec_hash, solver_version, state, \
                  cached, result_id, created_at, updated_at) ",
             );
             let mut rows = Vec::with_capacity(batch.len());
@@ -420,10 +436,49 @@ impl Store {
                     .push_bind(now)
                     .push_bind(now);
             });
-            insert.build().execute(&mut *tx).await?;
+            insert.build().execute(&mut **tx).await?;
         }
+        Ok(cached)
+    }
+
+    /// Adds runs to an active sweep (the further seeds of a point with [replicates]), in one
+    /// transaction. Returns how many came from the cache.
+    pub async fn add_runs(
+        &self,
+        sweep_id: i64,
+        runs: &[SweepRun],
+        recompute: bool,
+    ) -> Result<usize> {
+        let mut tx = self.pool.begin().await?;
+        let cached = Self::insert_runs(&mut tx, sweep_id, runs, recompute, now_ms()).await?;
         tx.commit().await?;
-        Ok((sweep_id, cached))
+        Ok(cached)
+    }
+
+    /// The runs of a sweep with index in `lo..hi` (one point's replicates): (index, state,
+    /// fit JSON of its result).
+    pub async fn runs_in_range(
+        &self,
+        sweep_id: i64,
+        lo: i64,
+        hi: i64,
+    ) -> Result<Vec<(i64, RunState, Option<String>)>> {
+        let rows = sqlx::query(
+            "SELECT r.idx, r.state, res.fit_json FROM runs r \
+             LEFT JOIN results res ON res.id = r.result_id \
+             WHERE r.sweep_id = ? AND r.idx >= ? AND r.idx < ? ORDER BY r.idx",
+        )
+        .bind(sweep_id)
+        .bind(lo)
+        .bind(hi)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                let state: String = r.try_get(1)?;
+                Ok((r.try_get(0)?, parse_state(&state)?, r.try_get(2)?))
+            })
+            .collect()
     }
 
     /// Sweeps, newest first, and the total count.

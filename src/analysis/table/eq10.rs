@@ -4,12 +4,14 @@
 //!   k = a + b μ,   K = lg k   (μ < 0.5: a = 3.3, b = 41.0;  μ ≥ 0.5: a = 22.3, b = 3.2)
 //! ```
 //!
-//! fitted on the individual runs' k (so a μ with more seeds weighs more), with the standard
-//! errors of a and b, on either density basis.
+//! fitted by weighted least squares on the replicate means of k per μ (weights: the runs of
+//! each mean), with the standard errors of a and b from the residuals, on either density
+//! basis. With fewer than 3 μ values on a branch the line passes through every mean: R² and
+//! the errors are withheld, with the reason.
 
 use super::Basis;
 use crate::analysis::lg;
-use crate::analysis::stats::fit_line;
+use crate::analysis::stats::fit_line_weighted;
 use serde::{Deserialize, Serialize};
 
 /// Eq. 10 branch boundary in μ.
@@ -128,17 +130,36 @@ pub(super) fn fit_eq10(basis: Basis, branch: Branch, points: &[(f64, f64)]) -> E
         ));
         return out;
     }
-    let u: Vec<f64> = points.iter().map(|p| p.0).collect();
-    let v: Vec<f64> = points.iter().map(|p| p.1).collect();
-    match fit_line(&u, &v) {
+    // the replicate means per μ, weighted by their run counts (the variance of a mean of n
+    // replicates is σ²/n when the scatter is the same at every μ)
+    let means: Vec<(f64, f64, f64)> = mus
+        .iter()
+        .map(|&mu| {
+            let ks: Vec<f64> = points.iter().filter(|p| p.0 == mu).map(|p| p.1).collect();
+            (
+                mu,
+                ks.iter().sum::<f64>() / ks.len() as f64,
+                ks.len() as f64,
+            )
+        })
+        .collect();
+    let u: Vec<f64> = means.iter().map(|m| m.0).collect();
+    let v: Vec<f64> = means.iter().map(|m| m.1).collect();
+    let w: Vec<f64> = means.iter().map(|m| m.2).collect();
+    match fit_line_weighted(&u, &v, &w) {
         Some(line) => {
             out.a = Some(line.intercept);
-            out.a_stderr = line.intercept_stderr;
             out.b = Some(line.slope);
-            out.b_stderr = line.slope_stderr;
-            out.r2 = line.r2;
-            if line.slope_stderr.is_none() {
-                out.reason = Some("standard errors need 3 or more runs".into());
+            if mus.len() < 3 {
+                out.reason = Some(format!(
+                    "{} μ values: a line through 2 points fits them exactly, so R² and the \
+                     standard errors of a and b are withheld",
+                    mus.len()
+                ));
+            } else {
+                out.a_stderr = line.intercept_stderr;
+                out.b_stderr = line.slope_stderr;
+                out.r2 = line.r2;
             }
         }
         None => out.reason = Some("the μ values are degenerate".into()),

@@ -93,6 +93,9 @@ pub struct GroupStats {
     pub k_lg_bulk: Summary,
     pub h0_over_r: Summary,
     pub h0_over_d: Summary,
+    /// Runs left out of some mean, each with its reason (no fit; k ≤ 0, so no K = lg k).
+    #[serde(default)]
+    pub left_out: Vec<String>,
 }
 
 impl GroupStats {
@@ -111,6 +114,22 @@ impl GroupStats {
             k_lg_bulk: Summary::of(fits.iter().filter_map(|f| f.k_lg_bulk)),
             h0_over_r: Summary::of(fits.iter().map(|f| f.h0_over_r)),
             h0_over_d: Summary::of(fits.iter().map(|f| f.h0_over_d)),
+            left_out: runs
+                .iter()
+                .filter_map(|r| {
+                    let who = r
+                        .seed()
+                        .map_or("a run".to_string(), |s| format!("seed {s}"));
+                    match &r.fit {
+                        None => Some(format!("{who}: no fit, out of every mean")),
+                        Some(f) if f.k_lg.is_none() => Some(format!(
+                            "{who}: k = {:.3} ≤ 0 has no K = lg k, out of the K means",
+                            f.slope
+                        )),
+                        Some(_) => None,
+                    }
+                })
+                .collect(),
         }
     }
 }
@@ -436,6 +455,35 @@ mod tests {
     }
 
     const MUS: [f64; 9] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];
+
+    #[test]
+    fn eq10_is_fitted_on_replicate_means_and_withholds_r2_with_two_mu_values() {
+        // μ 0.1 and 0.2 with three noisy seeds each: two means, one line through both
+        let runs: Vec<RunSummary> = [0.1, 0.2]
+            .iter()
+            .flat_map(|&mu| (1..=3).map(move |seed| eq10_run(mu, seed, 0.02, 0.02)))
+            .collect();
+        let t = k_mu_table(&runs);
+        let low = &t.series[0].eq10[0];
+        assert_eq!((low.n_runs, low.n_mu), (6, 2), "{low:?}");
+        let (a, b) = (low.a.unwrap(), low.b.unwrap());
+        // the line passes through both replicate means
+        for row in &t.series[0].rows {
+            let mean = row.stats.k.mean.unwrap();
+            assert!((a + b * row.mu - mean).abs() < 1e-9 * mean.abs(), "{row:?}");
+            assert_eq!(row.stats.k.count, 3);
+            assert!(row.stats.k.ci95.is_some(), "three seeds give an interval");
+        }
+        assert_eq!((low.r2, low.a_stderr, low.b_stderr), (None, None, None));
+        assert!(
+            low.reason.as_deref().unwrap().contains("withheld"),
+            "{low:?}"
+        );
+        assert!(
+            t.to_markdown().contains("withheld"),
+            "the reason is in the table"
+        );
+    }
 
     #[test]
     fn paper_eq10_is_recovered_on_the_bulk_basis() {

@@ -103,19 +103,25 @@ impl CsvText {
     }
 }
 
-const STATS_CSV_HEADERS: [&str; 15] = [
+const STATS_CSV_HEADERS: [&str; 21] = [
     "k_mean [1]",
     "k_std [1]",
+    "k_ci95 [1]",
     "k_bulk_mean [1]",
     "k_bulk_std [1]",
+    "k_bulk_ci95 [1]",
     "K_mean [1]",
     "K_std [1]",
+    "K_ci95 [1]",
     "K_bulk_mean [1]",
     "K_bulk_std [1]",
+    "K_bulk_ci95 [1]",
     "h0_over_r_mean [1]",
     "h0_over_r_std [1]",
+    "h0_over_r_ci95 [1]",
     "h0_over_d_mean [1]",
     "h0_over_d_std [1]",
+    "h0_over_d_ci95 [1]",
     "n_runs",
     "n_fitted",
     "n_h0_at_bound",
@@ -133,6 +139,7 @@ fn stats_csv(s: &GroupStats) -> Vec<String> {
     ] {
         v.push(num(summary.mean));
         v.push(num(summary.std));
+        v.push(num(summary.ci95));
     }
     v.push(s.n_runs.to_string());
     v.push(s.n_fitted.to_string());
@@ -140,18 +147,32 @@ fn stats_csv(s: &GroupStats) -> Vec<String> {
     v
 }
 
-const STATS_MD_HEADER: &str =
-    "| runs | fitted | h0 at bound | k | k_bulk | K = lg k | K_bulk | h0/R̃ | h0/d |";
+const STATS_MD_HEADER: &str = "| runs | fitted | h0 at bound | k | k 95% CI | k_bulk | K = lg k | K 95% CI | K_bulk | h0/R̃ | h0/d |";
+
+/// The runs a row leaves out of a mean, each with its reason (markdown list items).
+fn left_out_md(s: &mut String, row: &str, stats: &GroupStats) {
+    for reason in &stats.left_out {
+        let _ = writeln!(s, "- {row}: left out: {reason}");
+    }
+}
+
+/// The half-width of a summary's 95% interval of the mean, as `± h`.
+fn ci(s: &Summary, digits: usize) -> String {
+    s.ci95
+        .map_or("—".to_string(), |h| format!("± {h:.digits$}"))
+}
 
 fn stats_md(s: &GroupStats) -> String {
     format!(
-        "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+        "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
         s.n_runs,
         s.n_fitted,
         s.n_h0_at_bound,
         pm(&s.k, 2),
+        ci(&s.k, 2),
         pm(&s.k_bulk, 2),
         pm(&s.k_lg, 3),
+        ci(&s.k_lg, 3),
         pm(&s.k_lg_bulk, 3),
         pm(&s.h0_over_r, 3),
         pm(&s.h0_over_d, 2),
@@ -196,9 +217,12 @@ impl Table for FieldTable {
         for series in &self.series {
             let _ = writeln!(s, "## Series: {}\n", series.label);
             let _ = writeln!(s, "| {} {STATS_MD_HEADER}", self.field);
-            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
             for row in &series.rows {
                 let _ = writeln!(s, "| {} {}", cell(&row.value), stats_md(&row.stats));
+            }
+            for row in &series.rows {
+                left_out_md(&mut s, &cell(&row.value), &row.stats);
             }
             s.push('\n');
         }
@@ -246,7 +270,10 @@ impl Table for KMuTable {
                 s,
                 "| μ_pp {STATS_MD_HEADER} K paper | K fit (material) | K fit (bulk) |"
             );
-            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+            let _ = writeln!(
+                s,
+                "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+            );
             for row in &series.rows {
                 let _ = writeln!(
                     s,
@@ -257,6 +284,9 @@ impl Table for KMuTable {
                     row.k_lg_fit.map_or("—".into(), |v| format!("{v:.3}")),
                     row.k_lg_bulk_fit.map_or("—".into(), |v| format!("{v:.3}")),
                 );
+            }
+            for row in &series.rows {
+                left_out_md(&mut s, &format!("μ = {}", row.mu), &row.stats);
             }
             let _ = writeln!(
                 s,
@@ -281,6 +311,10 @@ impl Table for KMuTable {
                     f.paper_a,
                     f.paper_b,
                 );
+            }
+            for f in series.eq10.iter().filter(|f| f.reason.is_some()) {
+                let reason = f.reason.as_deref().unwrap_or_default();
+                let _ = writeln!(s, "- {}, {}: {reason}", f.basis.label(), f.range);
             }
             s.push('\n');
         }

@@ -1,0 +1,119 @@
+//! Replicates to a target error bar: when has a grid point enough seeds?
+//!
+//! A point's n finished replicates give a mean x̄, a sample standard deviation s and the
+//! Student-t 95% interval of the mean,
+//!
+//! ```text
+//!   x̄ ± h,   h = t(0.975, n − 1) · s / √n,
+//! ```
+//!
+//! and the target is met when n ≥ min and h ≤ rel_ci · |x̄|. Otherwise, while fewer than `max`
+//! seeds have been queued, more are queued: as many as the present s and x̄ say are needed,
+//! n* = (t s / (rel_ci |x̄|))², at least one and at most up to `max`. Nothing is decided while
+//! a replicate of the point is still queued or running. Pure: the server feeds it the point's
+//! finished values and counts, and queues what it says.
+
+use super::stats::{t975, Summary};
+
+/// What to do with one grid point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Decision {
+    /// Replicates are still queued or running: decide when they are done.
+    Wait,
+    /// The target is met with this many finished replicates.
+    Met,
+    /// Queue this many more seeds.
+    More(usize),
+    /// `max` seeds were queued and the target is still not met.
+    Exhausted,
+}
+
+/// The rule of a sweep's `[replicates]`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Rule {
+    /// Wanted 95% CI half-width of the mean, relative to |mean|.
+    pub rel_ci: f64,
+    /// Seeds queued at first, and the fewest with which the target can be met.
+    pub min: usize,
+    /// Most seeds a point may have.
+    pub max: usize,
+}
+
+/// Whether the summary meets the rule's precision (n ≥ min, h ≤ rel_ci |mean|).
+pub fn target_met(s: &Summary, rule: &Rule) -> bool {
+    match (s.mean, s.ci95) {
+        (Some(mean), Some(h)) => s.count >= rule.min && h <= rule.rel_ci * mean.abs(),
+        _ => false,
+    }
+}
+
+/// What to do with a point whose finished replicates are summarised by `done`, with `open`
+/// replicates queued or running and `queued_total` seeds queued so far (finished, failed and
+/// open alike).
+pub fn decide(done: &Summary, open: usize, queued_total: usize, rule: &Rule) -> Decision {
+    if open > 0 {
+        return Decision::Wait;
+    }
+    if target_met(done, rule) {
+        return Decision::Met;
+    }
+    if queued_total >= rule.max {
+        return Decision::Exhausted;
+    }
+    let room = rule.max - queued_total;
+    // what the present scatter says n must be; one more when it cannot say
+    let wanted = match (done.mean, done.std, t975(done.count.saturating_sub(1))) {
+        (Some(mean), Some(sd), Some(t)) if mean != 0.0 => {
+            let n = (t * sd / (rule.rel_ci * mean.abs())).powi(2).ceil();
+            if n.is_finite() {
+                (n as usize).max(rule.min)
+            } else {
+                rule.max
+            }
+        }
+        _ => rule.min,
+    };
+    Decision::More(wanted.saturating_sub(done.count).clamp(1, room))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary(xs: &[f64]) -> Summary {
+        Summary::of(xs.iter().copied())
+    }
+
+    const RULE: Rule = Rule {
+        rel_ci: 0.05,
+        min: 3,
+        max: 12,
+    };
+
+    #[test]
+    fn a_tight_point_is_met_at_min_and_a_loose_one_asks_for_more() {
+        // three replicates within 1%: h = 4.303 · 0.1 / √3 = 0.248 < 0.05 · 10
+        let tight = summary(&[9.9, 10.0, 10.1]);
+        assert_eq!(decide(&tight, 0, 3, &RULE), Decision::Met);
+        // 17% scatter (s = 1.7 at mean 10): n* = (t s / 0.5)² with t of the present n
+        let loose = summary(&[8.3, 10.0, 11.7]);
+        let Decision::More(k) = decide(&loose, 0, 3, &RULE) else {
+            panic!("{:?}", decide(&loose, 0, 3, &RULE));
+        };
+        assert_eq!(k, 9, "capped at max − queued: 12 − 3");
+        // nothing is decided while replicates run
+        assert_eq!(decide(&loose, 2, 5, &RULE), Decision::Wait);
+        assert_eq!(decide(&loose, 0, 12, &RULE), Decision::Exhausted);
+    }
+
+    #[test]
+    fn fewer_than_min_or_no_scatter_estimate_still_asks() {
+        // a failed seed left two finished: below min, one more at least
+        let two = summary(&[10.0, 10.01]);
+        assert_eq!(decide(&two, 0, 3, &RULE), Decision::More(1));
+        let none = summary(&[]);
+        assert_eq!(decide(&none, 0, 3, &RULE), Decision::More(3));
+        let zero_mean = summary(&[-1.0, 0.0, 1.0]);
+        assert!(matches!(decide(&zero_mean, 0, 3, &RULE), Decision::More(_)));
+    }
+}
