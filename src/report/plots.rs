@@ -22,6 +22,7 @@ use crate::analysis::table::{paper_k_lg, Basis, Branch, FieldTable, KMuTable};
 use crate::curve::Curve;
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use plotters_backend::{BackendColor, BackendCoord, DrawingErrorKind};
 use std::path::Path;
 use std::sync::OnceLock;
 
@@ -97,7 +98,9 @@ pub trait Figure {
         ensure_font()?;
         match format {
             PlotFormat::Svg => self.draw(SVGBackend::new(path, FIGURE_SIZE).into_drawing_area()),
-            PlotFormat::Png => self.draw(BitMapBackend::new(path, FIGURE_SIZE).into_drawing_area()),
+            PlotFormat::Png => {
+                self.draw(MarksFirst(BitMapBackend::new(path, FIGURE_SIZE)).into_drawing_area())
+            }
         }
     }
 
@@ -113,6 +116,118 @@ pub trait Figure {
             self.draw(root)?;
         }
         Ok(svg)
+    }
+}
+
+/// Text with each combining mark (U+0300–U+036F) moved before the character it belongs to:
+/// plotters' bitmap text draws a combining mark over the glyph after it, so the tilde of
+/// "R\u{303}" (R̃) landed on the next character. SVG text is laid out by the browser, which
+/// places marks right, so only PNGs get this order.
+fn marks_first(text: &str) -> String {
+    let mut chars: Vec<char> = text.chars().collect();
+    for i in 1..chars.len() {
+        if ('\u{300}'..='\u{36f}').contains(&chars[i]) {
+            chars.swap(i - 1, i);
+        }
+    }
+    chars.into_iter().collect()
+}
+
+/// The PNG backend with its text passed through [`marks_first`]; everything else as is.
+struct MarksFirst<'a>(BitMapBackend<'a>);
+
+impl<'a> DrawingBackend for MarksFirst<'a> {
+    type ErrorType = <BitMapBackend<'a> as DrawingBackend>::ErrorType;
+
+    fn get_size(&self) -> (u32, u32) {
+        self.0.get_size()
+    }
+
+    fn ensure_prepared(&mut self) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.ensure_prepared()
+    }
+
+    fn present(&mut self) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.present()
+    }
+
+    fn draw_pixel(
+        &mut self,
+        point: BackendCoord,
+        color: BackendColor,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.draw_pixel(point, color)
+    }
+
+    fn draw_line<S: plotters_backend::BackendStyle>(
+        &mut self,
+        from: BackendCoord,
+        to: BackendCoord,
+        style: &S,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.draw_line(from, to, style)
+    }
+
+    fn draw_rect<S: plotters_backend::BackendStyle>(
+        &mut self,
+        upper_left: BackendCoord,
+        bottom_right: BackendCoord,
+        style: &S,
+        fill: bool,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.draw_rect(upper_left, bottom_right, style, fill)
+    }
+
+    fn draw_path<S: plotters_backend::BackendStyle, I: IntoIterator<Item = BackendCoord>>(
+        &mut self,
+        path: I,
+        style: &S,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.draw_path(path, style)
+    }
+
+    fn draw_circle<S: plotters_backend::BackendStyle>(
+        &mut self,
+        center: BackendCoord,
+        radius: u32,
+        style: &S,
+        fill: bool,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.draw_circle(center, radius, style, fill)
+    }
+
+    fn fill_polygon<S: plotters_backend::BackendStyle, I: IntoIterator<Item = BackendCoord>>(
+        &mut self,
+        vert: I,
+        style: &S,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.fill_polygon(vert, style)
+    }
+
+    fn draw_text<TStyle: plotters_backend::BackendTextStyle>(
+        &mut self,
+        text: &str,
+        style: &TStyle,
+        pos: BackendCoord,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.draw_text(&marks_first(text), style, pos)
+    }
+
+    fn estimate_text_size<TStyle: plotters_backend::BackendTextStyle>(
+        &self,
+        text: &str,
+        style: &TStyle,
+    ) -> Result<(u32, u32), DrawingErrorKind<Self::ErrorType>> {
+        self.0.estimate_text_size(&marks_first(text), style)
+    }
+
+    fn blit_bitmap(
+        &mut self,
+        pos: BackendCoord,
+        size: (u32, u32),
+        src: &[u8],
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.blit_bitmap(pos, size, src)
     }
 }
 
@@ -873,6 +988,16 @@ mod tests {
         assert_eq!(log_tick(0.1), "0.1");
         assert_eq!(log_tick(10.0), "10");
         assert_eq!(log_tick(2.5e6), "2e6");
+    }
+
+    #[test]
+    fn combining_marks_go_before_their_character_for_the_bitmap_text() {
+        assert_eq!(marks_first("h/R\u{303}"), "h/\u{303}R");
+        assert_eq!(
+            marks_first("F* = F/(ρgSR\u{303}) at x"),
+            "F* = F/(ρgS\u{303}R) at x"
+        );
+        assert_eq!(marks_first("plain"), "plain");
     }
 
     #[test]
