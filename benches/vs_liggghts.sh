@@ -3,13 +3,14 @@
 # quoting medians, as issue 6 asks.
 # usage: benches/vs_liggghts.sh [threads=1] [rounds=3] [steps=20000]
 # DEMSWEEP_ARGS adds options to `demsweep bench` (e.g. "--skin 0.001", LIGGGHTS' skin).
-# Needs the release binary (cargo build --release) and the peer script next to the project
-# (../shared/peers/liggghts/run_bench.sh, or set LIGGGHTS_BENCH).
+# Needs the release binary (cargo build --release) and LIGGGHTS_BENCH: the LIGGGHTS bench
+# script of the standard bench bed (jobs/bench.toml's 80 x 80 mm box), called as
+# `LIGGGHTS_BENCH STEPS RANKS` and printing `liggghts_particle_steps_per_s=...`.
 set -euo pipefail
 threads=${1:-1}; rounds=${2:-3}; steps=${3:-20000}
 root=$(cd "$(dirname "$0")/.." && pwd)
 demsweep=${DEMSWEEP:-$root/target/release/demsweep}
-peer=${LIGGGHTS_BENCH:-$root/../shared/peers/liggghts/run_bench.sh}
+peer=${LIGGGHTS_BENCH:?set LIGGGHTS_BENCH to the LIGGGHTS bench script of the standard bed (see the header)}
 median() { sort -n | awk '{a[NR]=$1} END {print (NR % 2) ? a[(NR+1)/2] : (a[NR/2] + a[NR/2+1]) / 2}'; }
 ours=(); theirs=()
 for r in $(seq "$rounds"); do
