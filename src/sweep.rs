@@ -140,7 +140,7 @@ impl Replicates {
         if grid.keys().any(|k| k.split('+').any(|p| p == SEED_FIELD)) {
             return Err(SweepError::new(
                 format!("grid.\"{SEED_FIELD}\""),
-                "with [replicates] the seeds are the replicates: drop the bed.seed axis",
+                "with `[replicates]` the seeds are the replicates: drop the bed.seed axis",
             ));
         }
         Ok(())
@@ -335,7 +335,7 @@ impl SweepSpec {
                 }
             }
         }
-        // Every combination (with [replicates]: its first `min` seeds).
+        // Every combination (with `[replicates]`: its first `min` seeds).
         let mut runs = Vec::with_capacity(n);
         for point in 0..n {
             match &self.replicates {
@@ -350,7 +350,7 @@ impl SweepSpec {
         Ok(runs)
     }
 
-    /// Replicate `i` (0-based) of grid point `point` of a sweep with [replicates]: run index
+    /// Replicate `i` (0-based) of grid point `point` of a sweep with `[replicates]`: run index
     /// `point × max + i`, seed `base.bed.seed + i`. Deterministic in the point, so a
     /// resubmitted sweep asks for the same runs and the cache answers them.
     pub fn replicate(&self, point: usize, i: usize) -> Result<SweepRun, SweepError> {
@@ -365,7 +365,7 @@ impl SweepSpec {
         self.point_run(point * r.max + i, point, Some(seed))
     }
 
-    /// The grid point of a run index (with [replicates], index / max).
+    /// The grid point of a run index (with `[replicates]`, index / max).
     pub fn point_of(&self, index: usize) -> usize {
         match &self.replicates {
             Some(r) => index / r.max,

@@ -9,7 +9,7 @@
 //! ```
 //!
 //! The force pass, its gathers and the kicks run as one sweep over the grains
-//! ([`super::sweep`]). Determinism: each contact's force is computed once; each grain sums
+//! (`force_pass.rs`). Determinism: each contact's force is computed once; each grain sums
 //! its contacts in a fixed order (gravity, partners ascending, bodies). No sum depends on
 //! the thread count or on scheduling, so the trajectory is the same to the bit on 1 or 16
 //! threads.

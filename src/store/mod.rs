@@ -441,7 +441,7 @@ impl Store {
         Ok(cached)
     }
 
-    /// Adds runs to an active sweep (the further seeds of a point with [replicates]), in one
+    /// Adds runs to an active sweep (the further seeds of a point with `[replicates]`), in one
     /// transaction. Returns how many came from the cache.
     pub async fn add_runs(
         &self,
