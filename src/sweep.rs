@@ -85,6 +85,18 @@ impl ReplicateTarget {
         }
     }
 
+    /// The target's summary in a table row.
+    pub fn summary(
+        self,
+        stats: &crate::analysis::table::GroupStats,
+    ) -> &crate::analysis::stats::Summary {
+        match self {
+            ReplicateTarget::Slope => &stats.k,
+            ReplicateTarget::SlopeLg => &stats.k_lg,
+            ReplicateTarget::Breakpoint => &stats.h0_over_r,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             ReplicateTarget::Slope => "k",

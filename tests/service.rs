@@ -1362,6 +1362,15 @@ fn replicates_are_queued_only_where_the_interval_is_still_too_wide() {
         "more seeds, up to max ({v})"
     );
     assert_eq!(n(&v, "done"), 8, "{v}");
+    // The tables say which rows met their target.
+    let t = srv.get(&format!(
+        "/api/v1/tables/field?sweep={id}&field=material.friction_pp"
+    ));
+    let rows = t["series"][0]["rows"].as_array().unwrap();
+    assert_eq!(rows[1]["value"], json!(0.8), "{t}");
+    assert_eq!(rows[1]["target_met"], json!(true), "{t}");
+    assert!(rows[0]["target_met"].is_boolean(), "{t}");
+    assert_eq!(rows[0]["h0_over_r"]["count"], json!(5), "{t}");
     // The same sweep again: every run, the extra seeds included, comes from the cache.
     let (code, again) = srv.post("/api/v1/sweeps", &srv.submit, &sweep);
     assert_eq!(code, 201, "{again}");

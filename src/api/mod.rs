@@ -992,6 +992,14 @@ fn table_format(format: Option<TableFormat>, headers: &HeaderMap) -> TableFormat
     }
 }
 
+/// The `[replicates]` of a sweep, if it has them.
+async fn replicates_of(st: &AppState, sweep: i64) -> ApiResult<Option<crate::sweep::Replicates>> {
+    let row = st.store.get_sweep(sweep).await?;
+    let spec =
+        SweepSpec::from_json(&row.spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
+    Ok(spec.replicates)
+}
+
 /// A table in the asked format, with its content type: the analysis' one renderer per format.
 fn render(
     format: TableFormat,
@@ -1020,7 +1028,10 @@ async fn table_k_mu(
 ) -> ApiResult<Response> {
     let format = table_format(q.format, &headers);
     let runs = summaries(&st, q.sweep).await?;
-    let table = k_mu_table(&runs);
+    let mut table = k_mu_table(&runs);
+    if let Some(r) = replicates_of(&st, q.sweep).await? {
+        table.mark_targets(|g| r.target.summary(g), &r.rule());
+    }
     render(format, table.render(format.into()))
 }
 
@@ -1036,7 +1047,10 @@ async fn table_field(
 ) -> ApiResult<Response> {
     let format = table_format(q.format, &headers);
     let runs = summaries(&st, q.sweep).await?;
-    let table = field_table(&runs, &q.field);
+    let mut table = field_table(&runs, &q.field);
+    if let Some(r) = replicates_of(&st, q.sweep).await? {
+        table.mark_targets(|g| r.target.summary(g), &r.rule());
+    }
     render(format, table.render(format.into()))
 }
 

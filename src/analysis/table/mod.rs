@@ -96,6 +96,38 @@ pub struct GroupStats {
     /// Runs left out of some mean, each with its reason (no fit; k ≤ 0, so no K = lg k).
     #[serde(default)]
     pub left_out: Vec<String>,
+    /// For a sweep with `[replicates]`: whether this row's target met its interval
+    /// ([`crate::analysis::replicates::target_met`]); set by whoever knows the rule.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_met: Option<bool>,
+}
+
+impl FieldTable {
+    /// Marks every row with whether `summary_of(row)` meets `rule` (a sweep's `[replicates]`).
+    pub fn mark_targets(
+        &mut self,
+        summary_of: impl Fn(&GroupStats) -> &Summary,
+        rule: &crate::analysis::replicates::Rule,
+    ) {
+        for row in self.series.iter_mut().flat_map(|s| s.rows.iter_mut()) {
+            let met = crate::analysis::replicates::target_met(summary_of(&row.stats), rule);
+            row.stats.target_met = Some(met);
+        }
+    }
+}
+
+impl KMuTable {
+    /// Marks every row with whether `summary_of(row)` meets `rule` (a sweep's `[replicates]`).
+    pub fn mark_targets(
+        &mut self,
+        summary_of: impl Fn(&GroupStats) -> &Summary,
+        rule: &crate::analysis::replicates::Rule,
+    ) {
+        for row in self.series.iter_mut().flat_map(|s| s.rows.iter_mut()) {
+            let met = crate::analysis::replicates::target_met(summary_of(&row.stats), rule);
+            row.stats.target_met = Some(met);
+        }
+    }
 }
 
 impl GroupStats {
@@ -130,6 +162,7 @@ impl GroupStats {
                     }
                 })
                 .collect(),
+            target_met: None,
         }
     }
 }

@@ -154,6 +154,15 @@ fn left_out_md(s: &mut String, row: &str, stats: &GroupStats) {
     for reason in &stats.left_out {
         let _ = writeln!(s, "- {row}: left out: {reason}");
     }
+    match stats.target_met {
+        Some(true) => {
+            let _ = writeln!(s, "- {row}: target met with {} seeds", stats.n_runs);
+        }
+        Some(false) => {
+            let _ = writeln!(s, "- {row}: target not met with {} seeds", stats.n_runs);
+        }
+        None => {}
+    }
 }
 
 /// The half-width of a summary's 95% interval of the mean, as `± h`.
