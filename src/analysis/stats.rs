@@ -85,52 +85,8 @@ pub fn fit_line_weighted(u: &[f64], v: &[f64], w: &[f64]) -> Option<LineFit> {
 /// Fits a straight line; `None` with fewer than 2 points or when all u are equal.
 /// Inputs are assumed finite (callers filter).
 pub fn fit_line(u: &[f64], v: &[f64]) -> Option<LineFit> {
-    let n = u.len().min(v.len());
-    if n < 2 {
-        return None;
-    }
-    let nf = n as f64;
-    let u_mean = u[..n].iter().sum::<f64>() / nf;
-    let v_mean = v[..n].iter().sum::<f64>() / nf;
-    let (mut suu, mut suv, mut svv) = (0.0, 0.0, 0.0);
-    for i in 0..n {
-        let (du, dv) = (u[i] - u_mean, v[i] - v_mean);
-        suu += du * du;
-        suv += du * dv;
-        svv += dv * dv;
-    }
-    let scale = u[..n]
-        .iter()
-        .fold(0.0f64, |m, x| m.max(x.abs()))
-        .max(1e-300);
-    if not_above(suu, 1e-24 * scale * scale * nf) {
-        return None;
-    }
-    let slope = suv / suu;
-    let intercept = v_mean - slope * u_mean;
-    let rss: f64 = (0..n)
-        .map(|i| {
-            let r = v[i] - intercept - slope * u[i];
-            r * r
-        })
-        .sum();
-    let (slope_stderr, intercept_stderr) = if n > 2 {
-        let s2 = rss / (nf - 2.0);
-        (
-            Some((s2 / suu).max(0.0).sqrt()),
-            Some((s2 * (1.0 / nf + u_mean * u_mean / suu)).max(0.0).sqrt()),
-        )
-    } else {
-        (None, None)
-    };
-    Some(LineFit {
-        slope,
-        intercept,
-        slope_stderr,
-        intercept_stderr,
-        r2: r_squared(rss, svv),
-        n,
-    })
+    // unit weights: the same sums, term for term, as the unweighted formulas
+    fit_line_weighted(u, v, &vec![1.0; u.len().min(v.len())])
 }
 
 /// R² = 1 − RSS/TSS, `None` when the total sum of squares vanishes.

@@ -109,10 +109,8 @@ impl FieldTable {
         summary_of: impl Fn(&GroupStats) -> &Summary,
         rule: &crate::analysis::replicates::Rule,
     ) {
-        for row in self.series.iter_mut().flat_map(|s| s.rows.iter_mut()) {
-            let met = crate::analysis::replicates::target_met(summary_of(&row.stats), rule);
-            row.stats.target_met = Some(met);
-        }
+        let rows = self.series.iter_mut().flat_map(|s| s.rows.iter_mut());
+        mark_targets(rows.map(|r| &mut r.stats), summary_of, rule);
     }
 }
 
@@ -123,10 +121,21 @@ impl KMuTable {
         summary_of: impl Fn(&GroupStats) -> &Summary,
         rule: &crate::analysis::replicates::Rule,
     ) {
-        for row in self.series.iter_mut().flat_map(|s| s.rows.iter_mut()) {
-            let met = crate::analysis::replicates::target_met(summary_of(&row.stats), rule);
-            row.stats.target_met = Some(met);
-        }
+        let rows = self.series.iter_mut().flat_map(|s| s.rows.iter_mut());
+        mark_targets(rows.map(|r| &mut r.stats), summary_of, rule);
+    }
+}
+
+fn mark_targets<'a>(
+    rows: impl Iterator<Item = &'a mut GroupStats>,
+    summary_of: impl Fn(&GroupStats) -> &Summary,
+    rule: &crate::analysis::replicates::Rule,
+) {
+    for stats in rows {
+        stats.target_met = Some(crate::analysis::replicates::target_met(
+            summary_of(stats),
+            rule,
+        ));
     }
 }
 
