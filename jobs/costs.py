@@ -11,6 +11,7 @@ import re
 import subprocess
 import sys
 import textwrap
+import datetime
 
 MARK = "Cost (`demsweep submit"
 
@@ -46,7 +47,7 @@ def main():
         runs, beds, ps, pen, settle, hours, cores, rate = m.groups()
         grains = [float(l.split("\t")[1]) for l in out[1:-1]]
         sentence_new = (
-            f"{MARK} jobs/{f.name} --dry-run`, 2026-12-17): {runs} runs on {beds} beds, about "
+            f"{MARK} jobs/{f.name} --dry-run`, {datetime.date.today()}): {runs} runs on {beds} beds, about "
             f"{float(ps):.2g} particle-steps ({float(pen):.2g} penetrating, {float(settle):.2g} "
             f"settling the beds once), {'' if float(hours) * 60 < 1 else 'about '}{human_hours(float(hours))} on {cores} cores"
             f"{'' if float(hours) < 1 else f' ({float(hours) * int(cores):,.0f} core-hours)'} at "
