@@ -69,6 +69,18 @@ fn large_buffers_from_mmap() {
     }
 }
 
+/// A command that writes to stdout stops quietly when its reader goes away (`demsweep submit
+/// FILE --dry-run | head`), as Unix tools do, instead of panicking in `println!`. Not for the
+/// server, the worker and the demo (which runs both), whose pipes and sockets must report a
+/// closed peer as an error.
+fn stop_quietly_on_closed_stdout() {
+    #[cfg(unix)]
+    // SAFETY: resets one signal's disposition to the default; called before any thread.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 /// Parses, runs, and turns an error into one line on stderr and exit status 1: a user's
 /// mistake is not a crash, so no stack trace (whatever RUST_BACKTRACE says).
 fn main() -> ExitCode {
@@ -83,7 +95,14 @@ fn main() -> ExitCode {
         // colour codes only for a terminal, never in a log file
         .with_ansi(std::io::stderr().is_terminal())
         .init();
-    let done = match Cli::parse().command {
+    let command = Cli::parse().command;
+    if !matches!(
+        command,
+        Command::Serve(_) | Command::Worker(_) | Command::Demo(_)
+    ) {
+        stop_quietly_on_closed_stdout();
+    }
+    let done = match command {
         Command::Run(a) => cli::run::exec_run(a),
         Command::Bench(a) => cli::run::exec_bench(a),
         Command::Fit(a) => return cli::fit::exec_fit(a).unwrap_or_else(report),
