@@ -36,7 +36,7 @@ async fn claims_at(queued: usize) -> (f64, f64) {
         let t0 = Instant::now();
         let claim = store.claim(worker, 60_000, 3).await.expect("claim");
         ms.push(t0.elapsed().as_secs_f64() * 1e3);
-        assert!(claim.is_some());
+        assert!(claim.claim.is_some());
     }
     ms.sort_by(f64::total_cmp);
     store.close().await;

@@ -366,10 +366,16 @@ pub async fn sweep_report_data(
             solid_fraction: run.metrics.map(|m| m.metrics.solid_fraction),
         });
     }
+    // the sweep's own spec, as posted: its rule for the tables' targets
+    let replicates = serde_json::from_value::<crate::sweep::SweepSpec>(s.spec)
+        .ok()
+        .and_then(|spec| spec.replicates);
     Ok(SweepData {
         id: sweep,
         name: s.name,
         runs,
+        replicates,
+        refined: s.refined,
     })
 }
 

@@ -71,6 +71,34 @@ pub struct SweepSpecBody {
     /// axis in `grid` then).
     #[serde(default)]
     replicates: Option<ReplicatesBody>,
+    /// Values added to one numeric grid axis where k bends or where the break of k lies.
+    #[serde(default)]
+    refine: Option<RefineBody>,
+}
+
+/// `refine` of a sweep body: when every run has ended, values are added to the grid axis
+/// `axis` (where k bends most between neighbours, and where the two lines of a break
+/// fit of k meet) until it has `max_points` values.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)] // the schema only, as SweepSpecBody
+pub struct RefineBody {
+    /// A key of `grid` whose values are numbers.
+    axis: String,
+    /// Most values the axis may reach, its grid values included: from their count to 64.
+    #[schema(minimum = 2, maximum = 64)]
+    max_points: u64,
+}
+
+/// A value a sweep's `[refine]` added to its axis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RefinedValue {
+    /// The axis value, in the axis' unit (SI).
+    pub value: f64,
+    /// `break`: where the two lines of the break fit meet; `bend`: the middle of the interval
+    /// where k bends most.
+    #[schema(value_type = String, pattern = "^(break|bend)$")]
+    pub reason: crate::analysis::refine::Reason,
 }
 
 /// `replicates` of a sweep body: seeds `bed.seed`, `bed.seed + 1`, … per grid point until the
@@ -161,6 +189,10 @@ pub struct SweepView {
     pub eta_s: Option<f64>,
     /// No run is queued or leased.
     pub finished: bool,
+    /// The values a `[refine]` has added to its axis, in the order they were added (empty
+    /// without `[refine]`).
+    #[serde(default)]
+    pub refined: Vec<RefinedValue>,
 }
 
 /// `GET /sweeps`.

@@ -41,6 +41,79 @@ pub struct SweepSpec {
     /// `bed.seed` axis (README "Replicates to a target error bar").
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub replicates: Option<Replicates>,
+    /// Values added to one numeric axis where k bends or where the break of k lies, up to a
+    /// count (README "Refining an axis").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<Refine>,
+}
+
+/// `[refine]`: when every run of the sweep has ended, values are added to the grid axis
+/// `axis` where k bends most between neighbouring values and where the two lines of a
+/// break fit of k meet (crate::analysis::refine), each for every combination of the other
+/// axes, until the axis has `max_points` values.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Refine {
+    /// The grid key to refine; its values must be numbers.
+    pub axis: String,
+    /// Most values the axis may reach, its grid values included.
+    pub max_points: usize,
+}
+
+/// Most values a refined axis may reach.
+pub const MAX_REFINE_POINTS: usize = 64;
+
+impl Refine {
+    /// The axis' grid values as numbers, checked: finite, distinct, at least 2, and a
+    /// `max_points` between their count and [`MAX_REFINE_POINTS`].
+    fn check(&self, grid: &BTreeMap<String, Vec<Value>>) -> Result<Vec<f64>, SweepError> {
+        let Some(values) = grid.get(&self.axis) else {
+            return Err(SweepError::new(
+                "refine.axis",
+                format!(
+                    "must be a key of [grid] (has: {})",
+                    grid.keys().cloned().collect::<Vec<_>>().join(", ")
+                ),
+            ));
+        };
+        if self.axis.split('+').any(|p| p == SEED_FIELD) {
+            return Err(SweepError::new(
+                "refine.axis",
+                "the seeds are not an axis to refine",
+            ));
+        }
+        let mut xs = Vec::with_capacity(values.len());
+        for (i, v) in values.iter().enumerate() {
+            match v.as_f64() {
+                Some(x) if x.is_finite() => xs.push(x),
+                _ => {
+                    return Err(SweepError::new(
+                        format!("grid.\"{}\"[{i}]", self.axis),
+                        "a refined axis takes numbers only",
+                    ))
+                }
+            }
+        }
+        let mut sorted = xs.clone();
+        sorted.sort_by(f64::total_cmp);
+        if sorted.len() < 2 || sorted.windows(2).any(|w| w[0] == w[1]) {
+            return Err(SweepError::new(
+                format!("grid.\"{}\"", self.axis),
+                "a refined axis needs 2 or more distinct values",
+            ));
+        }
+        if self.max_points < xs.len() || self.max_points > MAX_REFINE_POINTS {
+            return Err(SweepError::new(
+                "refine.max_points",
+                format!(
+                    "must lie in {}..={MAX_REFINE_POINTS} (the axis has {} values)",
+                    xs.len(),
+                    xs.len()
+                ),
+            ));
+        }
+        Ok(xs)
+    }
 }
 
 /// `[replicates]`: each grid point is run with seeds `bed.seed`, `bed.seed + 1`, … until the
@@ -326,6 +399,23 @@ impl SweepSpec {
                 ));
             }
         }
+        if let Some(r) = &self.refine {
+            let axis = r.check(&self.grid)?;
+            let per_point = self.replicates.map_or(1, |r| r.max);
+            let worst = (n / axis.len())
+                .saturating_mul(r.max_points)
+                .saturating_mul(per_point);
+            if worst > max_runs {
+                return Err(SweepError::new(
+                    "refine.max_points",
+                    format!(
+                        "{} lines × {} values × {per_point} seeds is {worst} runs at worst, more than the limit of {max_runs}",
+                        n / axis.len(),
+                        r.max_points
+                    ),
+                ));
+            }
+        }
         if n > max_runs {
             return Err(SweepError::new(
                 "grid",
@@ -350,22 +440,54 @@ impl SweepSpec {
         // Every combination (with `[replicates]`: its first `min` seeds).
         let mut runs = Vec::with_capacity(n);
         for point in 0..n {
-            match &self.replicates {
-                None => runs.push(self.point_run(point, point, None)?),
-                Some(r) => {
-                    for i in 0..r.min {
-                        runs.push(self.replicate(point, i)?);
-                    }
-                }
-            }
+            runs.extend(self.first_runs(point, &[])?);
         }
         Ok(runs)
     }
 
-    /// Replicate `i` (0-based) of grid point `point` of a sweep with `[replicates]`: run index
+    /// The first runs of a point: its one run, or with `[replicates]` its first `min` seeds.
+    /// `added` are the values a `[refine]` has added to its axis so far (points past the grid).
+    pub fn first_runs(&self, point: usize, added: &[f64]) -> Result<Vec<SweepRun>, SweepError> {
+        match &self.replicates {
+            None => Ok(vec![self.point_run(point, point, None, added)?]),
+            Some(r) => (0..r.min)
+                .map(|i| self.replicate(point, i, added))
+                .collect(),
+        }
+    }
+
+    /// Combinations of the axes other than the refined one (the lines along it): every value
+    /// added to the axis adds this many points. 1 without `[refine]`.
+    pub fn lines(&self) -> usize {
+        match &self.refine {
+            Some(r) => self
+                .grid
+                .get(&r.axis)
+                .map_or(1, |v| self.run_count() / v.len().max(1)),
+            None => 1,
+        }
+    }
+
+    /// The points of the added values `added[from..]`: for each value, one per line, after
+    /// the grid's own points.
+    pub fn added_points(&self, from: usize, added: &[f64]) -> std::ops::Range<usize> {
+        let (n, lines) = (self.run_count(), self.lines());
+        n + from * lines..n + added.len() * lines
+    }
+
+    /// The grid values of the refined axis as numbers (empty without `[refine]`).
+    pub fn refine_values(&self) -> Vec<f64> {
+        self.refine
+            .as_ref()
+            .and_then(|r| self.grid.get(&r.axis))
+            .map_or_else(Vec::new, |v| v.iter().filter_map(Value::as_f64).collect())
+    }
+
+    /// Replicate `i` (0-based) of point `point` of a sweep with `[replicates]`: run index
     /// `point × max + i`, seed `base.bed.seed + i`. Deterministic in the point, so a
-    /// resubmitted sweep asks for the same runs and the cache answers them.
-    pub fn replicate(&self, point: usize, i: usize) -> Result<SweepRun, SweepError> {
+    /// resubmitted sweep asks for the same runs and the cache answers them. `added` as for
+    /// [`SweepSpec::first_runs`].
+    pub fn replicate(&self, point: usize, i: usize, added: &[f64]) -> Result<SweepRun, SweepError> {
         let r = self
             .replicates
             .as_ref()
@@ -374,7 +496,7 @@ impl SweepSpec {
         let seed = base.bed.seed.checked_add(i as u64).ok_or_else(|| {
             SweepError::new("base.bed.seed", "too large for the seeds of its replicates")
         })?;
-        self.point_run(point * r.max + i, point, Some(seed))
+        self.point_run(point * r.max + i, point, Some(seed), added)
     }
 
     /// The grid point of a run index (with `[replicates]`, index / max).
@@ -385,29 +507,51 @@ impl SweepSpec {
         }
     }
 
-    /// The run of grid point `point` (its position in the Cartesian product), stored at
-    /// `index`, with `bed.seed` set to `seed` when given.
+    /// The grid value of each key at point `point`: its position in the Cartesian product,
+    /// or past it, a value of `added` on the refined axis with one combination of the others
+    /// (index into the key's values; `None` for the added value).
+    fn coordinates(&self, point: usize, added: &[f64]) -> Vec<(&String, Option<usize>, Value)> {
+        let keys: Vec<&String> = self.grid.keys().collect();
+        let n = self.run_count();
+        let axis = self.refine.as_ref().map(|r| &r.axis);
+        // past the grid: (added value, the line among the other keys' combinations)
+        let refined = (point >= n && axis.is_some()).then(|| {
+            let lines = self.lines().max(1);
+            ((point - n) / lines, (point - n) % lines)
+        });
+        let mut rem = refined.map_or(point, |(_, line)| line);
+        let mut out = vec![None; keys.len()];
+        for (k, key) in keys.iter().enumerate().rev() {
+            if let Some((j, _)) = refined.filter(|_| Some(*key) == axis) {
+                let v = added.get(j).copied().map_or(Value::Null, Value::from);
+                out[k] = Some((*key, None, v));
+                continue;
+            }
+            let len = self.grid[*key].len();
+            let c = rem % len;
+            rem /= len;
+            out[k] = Some((*key, Some(c), self.grid[*key][c].clone()));
+        }
+        out.into_iter().flatten().collect()
+    }
+
+    /// The run of point `point` (see [`SweepSpec::coordinates`]), stored at `index`, with
+    /// `bed.seed` set to `seed` when given.
     fn point_run(
         &self,
         index: usize,
         point: usize,
         seed: Option<u64>,
+        added: &[f64],
     ) -> Result<SweepRun, SweepError> {
-        let keys: Vec<&String> = self.grid.keys().collect();
-        let mut rem = point;
-        let mut choice = vec![0usize; keys.len()];
-        for (k, key) in keys.iter().enumerate().rev() {
-            let len = self.grid[*key].len();
-            choice[k] = rem % len;
-            rem /= len;
-        }
+        let coords = self.coordinates(point, added);
         let mut doc = self.base.clone();
         let mut params = BTreeMap::new();
-        for (k, key) in keys.iter().enumerate() {
-            let v = self.grid[*key][choice[k]].clone();
+        for (key, _, v) in &coords {
+            let (key, v) = (*key, v.clone());
             crate::dotted::set_paths(&mut doc, key, &v)
                 .map_err(|rule| SweepError::new(format!("grid.\"{key}\""), rule))?;
-            params.insert((*key).clone(), v);
+            params.insert(key.clone(), v);
         }
         if let Some(seed) = seed {
             let v = Value::from(seed);
@@ -418,8 +562,9 @@ impl SweepSpec {
         let raw = raw_from_value(&doc, |p| format!("run {index} ({p})"))?;
         let spec = RunSpec::from_raw(raw).map_err(|e| {
             let field = e.field().unwrap_or("");
-            let name = match keys.iter().position(|k| k.split('+').any(|p| p == field)) {
-                Some(k) => format!("grid.\"{}\"[{}]", keys[k], choice[k]),
+            let name = match coords.iter().find(|c| c.0.split('+').any(|p| p == field)) {
+                Some((key, Some(i), _)) => format!("grid.\"{key}\"[{i}]"),
+                Some((key, None, v)) => format!("refine.axis (the added value {v} of {key})"),
                 None => format!("base.{field}"),
             };
             SweepError::new(
@@ -518,11 +663,25 @@ max = 7
         );
         assert_eq!(runs[4].params["bed.seed"], Value::from(9u64));
         // a further seed is a function of (point, i): the same spec, the same run
-        let fourth = s.replicate(1, 3).unwrap();
+        let fourth = s.replicate(1, 3, &[]).unwrap();
         assert_eq!((fourth.index, fourth.spec.raw().bed.seed), (10, 11));
-        assert_eq!(fourth.spec.hash(), s.replicate(1, 3).unwrap().spec.hash());
+        assert_eq!(
+            fourth.spec.hash(),
+            s.replicate(1, 3, &[]).unwrap().spec.hash()
+        );
         assert_eq!((s.point_of(10), s.point_of(6)), (1, 0));
         assert_eq!(s.replicates.unwrap().target, ReplicateTarget::SlopeLg);
+    }
+
+    /// Each (from, to, field): `base` with `from` replaced by `to` is refused, naming `field`.
+    fn assert_refused(base: &str, cases: &[(&str, &str, &str)]) {
+        for (from, to, field) in cases {
+            let text = base.replace(from, to);
+            let err = SweepSpec::from_toml(&text)
+                .and_then(|s| s.expand(DEFAULT_MAX_RUNS))
+                .unwrap_err();
+            assert_eq!(err.field, *field, "{to}: {err}");
+        }
     }
 
     #[test]
@@ -539,19 +698,95 @@ max = 7
             ),
             ("target = \"K\"", "target = \"slope\"", "replicates.target"),
         ];
-        for (from, to, field) in cases {
-            let text = REPLICATED.replace(from, to);
-            let err = SweepSpec::from_toml(&text)
-                .and_then(|s| s.expand(DEFAULT_MAX_RUNS))
-                .unwrap_err();
-            assert_eq!(err.field, field, "{to}: {err}");
-        }
+        assert_refused(REPLICATED, &cases);
         // the worst case counts against the run limit
         let err = SweepSpec::from_toml(REPLICATED)
             .unwrap()
             .expand(10)
             .unwrap_err();
         assert_eq!(err.field, "replicates.max", "{err}");
+    }
+
+    const REFINED: &str = r#"
+name = "r"
+[base]
+bed = { width = 0.026, length = 0.026, height = 0.022, seed = 8 }
+intruder = { radius = 0.0045, height = 0.008, velocity = 0.05 }
+[grid]
+"material.friction_pp" = [0.2, 0.8]
+"material.density" = [1500.0, 3000.0]
+[refine]
+axis = "material.friction_pp"
+max_points = 5
+"#;
+
+    #[test]
+    fn added_values_are_points_past_the_grid_one_per_line() {
+        let s = SweepSpec::from_toml(REFINED).unwrap();
+        assert_eq!(s.expand(DEFAULT_MAX_RUNS).unwrap().len(), 4);
+        assert_eq!((s.lines(), s.refine_values()), (2, vec![0.2, 0.8]));
+        // two values added: points 4, 5 (μ 0.5 at both densities), 6, 7 (μ 0.35)
+        let added = [0.5, 0.35];
+        assert_eq!(s.added_points(0, &added), 4..8);
+        assert_eq!(s.added_points(1, &added), 6..8);
+        let got: Vec<(usize, f64, f64)> = s
+            .added_points(0, &added)
+            .flat_map(|p| s.first_runs(p, &added).unwrap())
+            .map(|r| {
+                (
+                    r.index,
+                    r.spec.material.friction_pp.get(),
+                    r.spec.material.density,
+                )
+            })
+            .collect();
+        assert_eq!(
+            got,
+            vec![
+                (4, 0.5, 1500.0),
+                (5, 0.5, 3000.0),
+                (6, 0.35, 1500.0),
+                (7, 0.35, 3000.0)
+            ]
+        );
+        // with replicates, each added point has its seeds at point × max + i
+        let rep =
+            format!("{REFINED}[replicates]\ntarget = \"K\"\nrel_ci = 0.1\nmin = 2\nmax = 3\n");
+        let s = SweepSpec::from_toml(&rep).unwrap();
+        let runs = s.first_runs(5, &added).unwrap();
+        let got: Vec<(usize, u64)> = runs
+            .iter()
+            .map(|r| (r.index, r.spec.raw().bed.seed))
+            .collect();
+        assert_eq!(got, vec![(15, 8), (16, 9)]);
+        assert_eq!(runs[0].params["material.friction_pp"], Value::from(0.5));
+    }
+
+    #[test]
+    fn refine_rules_name_their_field() {
+        let cases = [
+            (
+                "axis = \"material.friction_pp\"",
+                "axis = \"material.friction_pw\"",
+                "refine.axis",
+            ),
+            ("max_points = 5", "max_points = 1", "refine.max_points"),
+            ("max_points = 5", "max_points = 65", "refine.max_points"),
+            (
+                "[0.2, 0.8]",
+                "[0.2, \"rough\"]",
+                "grid.\"material.friction_pp\"[1]",
+            ),
+            ("[0.2, 0.8]", "[0.2, 0.2]", "grid.\"material.friction_pp\""),
+            ("max_points = 5", "max_points = 5\nstep = 2", "refine.step"),
+        ];
+        assert_refused(REFINED, &cases);
+        // the worst case (2 lines × 5 values) counts against the run limit
+        let err = SweepSpec::from_toml(REFINED)
+            .unwrap()
+            .expand(9)
+            .unwrap_err();
+        assert_eq!(err.field, "refine.max_points", "{err}");
     }
 
     #[test]

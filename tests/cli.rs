@@ -457,3 +457,72 @@ fn liggghts_export_writes_a_complete_deck() {
         assert!(mode & 0o111 != 0, "run.sh is not executable");
     }
 }
+
+/// A reader that goes away (`demsweep submit FILE --dry-run | head -1`) stops the command
+/// quietly, as it stops other Unix tools, instead of a panic with a stack trace.
+#[test]
+fn a_closed_stdout_stops_the_command_without_a_panic() {
+    let job = concat!(env!("CARGO_MANIFEST_DIR"), "/jobs/fig13-friction.toml");
+    let mut child = Command::new(BIN)
+        .args(["submit", job, "--dry-run"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // the read end closes before the child has parsed its arguments, so every write fails
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(!o.status.success(), "the write failed: {:?}", o.status);
+}
+
+/// `demsweep table --target`: rows of run folders are marked against a precision, by the rule
+/// a sweep's `[replicates]` uses on the server (n ≥ min and h ≤ rel_ci |mean|).
+#[test]
+fn local_tables_mark_rows_against_a_target() {
+    let dir = common::temp_dir("cli", "target");
+    let mut outs = Vec::new();
+    for seed in [5, 6] {
+        let spec = write(
+            &dir,
+            &format!("s{seed}.toml"),
+            &SMALL.replace("seed = 5", &format!("seed = {seed}")),
+        );
+        let out = dir.join(format!("out{seed}"));
+        let o = demsweep(&[
+            "run",
+            "--spec",
+            spec.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        outs.push(out.to_str().unwrap().to_string());
+    }
+    let table = |extra: &[&str]| {
+        let mut args = vec!["table", "field", "intruder.shape", "--format", "json"];
+        args.extend(outs.iter().map(String::as_str));
+        args.extend(extra);
+        demsweep(&args)
+    };
+    let o = table(&["--target", "h0", "--rel-ci", "0.5", "--min-seeds", "2"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let t: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let row = &t["series"][0]["rows"][0];
+    let h0 = &row["h0_over_r"];
+    assert_eq!(h0["count"], 2, "{row}");
+    let met = h0["ci95"].as_f64().unwrap() <= 0.5 * h0["mean"].as_f64().unwrap().abs();
+    assert_eq!(row["target_met"], serde_json::json!(met), "{row}");
+    // without --target nothing is marked; a bad --rel-ci is refused with the flag named
+    let o = table(&[]);
+    let t: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(t["series"][0]["rows"][0]["target_met"].is_null(), "{t}");
+    let o = table(&["--target", "k", "--rel-ci", "1.5"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && stderr.contains("--rel-ci"),
+        "{stderr}"
+    );
+}

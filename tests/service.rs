@@ -287,6 +287,12 @@ fn base(velocity: f64) -> Value {
     })
 }
 
+/// A sweep body that the server must refuse (422) naming `field`.
+fn assert_refused(srv: &Server, body: &Value, field: &str) {
+    let (code, e) = srv.post("/api/v1/sweeps", &srv.submit, body);
+    assert_eq!((code, e["field"].clone()), (422, json!(field)), "{e}");
+}
+
 fn n(v: &Value, state: &str) -> i64 {
     v["counts"][state].as_i64().unwrap()
 }
@@ -1386,20 +1392,10 @@ fn replicates_are_queued_only_where_the_interval_is_still_too_wide() {
     // A seed axis beside [replicates] is refused with the field and the rule.
     let mut bad = sweep.clone();
     bad["grid"]["bed.seed"] = json!([1, 2]);
-    let (code, e) = srv.post("/api/v1/sweeps", &srv.submit, &bad);
-    assert_eq!(
-        (code, e["field"].clone()),
-        (422, json!("grid.\"bed.seed\"")),
-        "{e}"
-    );
+    assert_refused(&srv, &bad, "grid.\"bed.seed\"");
     let mut bad = sweep.clone();
     bad["replicates"]["rel_ci"] = json!(0.0);
-    let (code, e) = srv.post("/api/v1/sweeps", &srv.submit, &bad);
-    assert_eq!(
-        (code, e["field"].clone()),
-        (422, json!("replicates.rel_ci")),
-        "{e}"
-    );
+    assert_refused(&srv, &bad, "replicates.rel_ci");
 }
 
 /// The database's size with its write-ahead log folded in: the server is stopped (a clean
@@ -1651,6 +1647,10 @@ fn dashboard_in_a_headless_browser_shows_the_sweep_and_draws_the_charts() {
         dom.contains("no seed still to run"),
         "the sweep is finished: {dom}"
     );
+    assert!(
+        dom.contains("break of k(μ), 95% interval: all: no break yet (needs 4 or more values"),
+        "two values of μ place no break, and the page says why: {dom}"
+    );
     // Axis ticks are round numbers: evenly spaced by 1, 2 or 5 × 10^k.
     for chart in ["id=\"curve\"", "id=\"kmu\""] {
         let svg = &dom[dom.find(chart).unwrap()..];
@@ -1777,4 +1777,135 @@ fn checkpoints_stream_in_and_out_in_chunks() {
     let (code, text) = put_streamed(srv.port, &path, &srv.work, &data[..5_000_000]);
     assert_eq!(code, 204, "{text}");
     assert_eq!(fetch().len(), 5_000_000);
+}
+
+#[test]
+fn refinement_adds_values_where_k_bends_and_where_its_break_lies() {
+    // μ 0.2 and 0.8 on the tiny bed with seeds 8 and 9, refined to 6 values of μ. Values are
+    // added only when every run has ended: first the middle (two values: the widest
+    // interval), then where k bends, then, from 4 values on (8 runs), the break of the two
+    // lines of k(μ) beside the bend. Each value is run on both seeds (both lines of the grid).
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("refine", &[]);
+    let sweep = json!({ "name": "refined", "base": base(0.05),
+                        "grid": { "material.friction_pp": [0.2, 0.8], "bed.seed": [8, 9] },
+                        "refine": { "axis": "material.friction_pp", "max_points": 6 } });
+    let (code, v) = srv.post("/api/v1/sweeps", &srv.submit, &sweep);
+    assert_eq!((code, v["runs"].clone()), (201, json!(4)), "{v}");
+    let id = v["id"].as_i64().unwrap();
+    let _w1 = srv.worker("w1", &[]);
+    let _w2 = srv.worker("w2", &[]);
+    let v = srv.wait_sweep(id, 600, |v| {
+        all_settled(v) && v["refined"].as_array().is_some_and(|a| a.len() == 4)
+    });
+    let refined = v["refined"].as_array().unwrap().clone();
+    assert_eq!(
+        refined[0],
+        json!({ "value": 0.5, "reason": "bend" }),
+        "two values: their middle first ({v})"
+    );
+    assert!(
+        refined.iter().any(|r| r["reason"] == json!("break")),
+        "the break is a candidate from 4 values on: {v}"
+    );
+    // every value lies inside the grid's range, at least 2% of it away from the others
+    let mut values: Vec<f64> = vec![0.2, 0.8];
+    for r in &refined {
+        let x = r["value"].as_f64().unwrap();
+        assert!(0.2 < x && x < 0.8, "{r}");
+        assert!(
+            values.iter().all(|y| (x - y).abs() >= 0.012),
+            "{x} near {values:?}"
+        );
+        values.push(x);
+    }
+    // 6 values × 2 seeds; a tiny bed may fail to come to rest (one does here: E_kin/E_pot
+    // 4.8e-6 at the time cap), which ends its run failed, not the refinement
+    assert_eq!(
+        n(&v, "done") + n(&v, "failed"),
+        12,
+        "6 values × 2 seeds: {v}"
+    );
+    assert!(n(&v, "done") >= 10, "{v}");
+    let runs = srv.runs(id);
+    for x in &values {
+        let mut seeds: Vec<i64> = runs
+            .iter()
+            .filter(|r| r["params"]["material.friction_pp"].as_f64() == Some(*x))
+            .map(|r| r["params"]["bed.seed"].as_i64().unwrap())
+            .collect();
+        seeds.sort();
+        assert_eq!(seeds, vec![8, 9], "μ = {x}: both lines");
+    }
+    // the K(μ) table has the 6 values and the break of the 12 runs, with its interval
+    let t = srv.get(&format!("/api/v1/tables/k-mu?sweep={id}"));
+    let s = &t["series"][0];
+    assert_eq!(s["rows"].as_array().unwrap().len(), 6, "{t}");
+    let brk = &s["breaks"][0];
+    assert_eq!(brk["basis"], json!("material"), "{t}");
+    assert_eq!(
+        brk["fit"]["n_runs"],
+        json!(n(&v, "done")),
+        "every fitted run: {t}"
+    );
+    let c = brk["fit"]["at"].as_f64().unwrap();
+    assert!((0.2..=0.8).contains(&c), "{brk}");
+    // The same sweep again: the same values are added, every run that has a result from the
+    // cache (a failed run has none: it runs, and fails, again).
+    let id2 = srv.submit(&sweep);
+    let v2 = srv.wait_sweep(id2, 300, |v| {
+        all_settled(v) && v["refined"].as_array().is_some_and(|a| a.len() == 4)
+    });
+    assert_eq!(v2["refined"], v["refined"], "{v2}");
+    let again = srv.runs(id2);
+    assert_eq!(again.len(), 12, "{v2}");
+    let fresh = again.iter().filter(|r| r["cached"] != json!(true)).count();
+    assert_eq!(fresh as i64, n(&v, "failed"), "{again:?}");
+    // An axis that is not in the grid, or takes no numbers, is refused with its field.
+    let mut bad = sweep.clone();
+    bad["refine"]["axis"] = json!("material.density");
+    assert_refused(&srv, &bad, "refine.axis");
+    let mut bad = sweep.clone();
+    bad["refine"]["max_points"] = json!(1);
+    assert_refused(&srv, &bad, "refine.max_points");
+}
+
+#[test]
+fn a_seed_lost_to_expired_leases_is_replaced_by_the_next_seed() {
+    // Two seeds of one point, each lost twice to a worker that vanished (--max-attempts 2):
+    // when the second fails for good, no seed of the point is open and none finished, so the
+    // point is decided again and its next seed (index 2, seed 7) is queued. No run simulates.
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start(
+        "expiry-replicates",
+        &["--lease-seconds", "1", "--max-attempts", "2"],
+    );
+    let id = srv.submit(&json!({ "name": "lost", "base": base(0.05),
+                                  "grid": { "material.friction_pp": [0.5] },
+                                  "replicates": { "target": "h0", "rel_ci": 0.3, "min": 2, "max": 3 } }));
+    let claim = |name: &str| {
+        let (code, v) = srv.post("/api/v1/leases", &srv.work, &json!({ "worker": name }));
+        (code, v)
+    };
+    let expire = || std::thread::sleep(Duration::from_millis(1300));
+    let mut leased = Vec::new();
+    for name in ["a", "b", "c", "d"] {
+        let (code, v) = claim(name);
+        assert_eq!(code, 200, "{name}: {v}");
+        leased.push(v["spec"]["bed"]["seed"].as_i64().unwrap());
+        expire();
+    }
+    assert_eq!(leased, vec![5, 5, 6, 6], "each seed leased twice, in order");
+    // this claim ends the second seed's last lease; nothing is queued at that moment
+    let (code, _) = claim("e");
+    assert_eq!(code, 204);
+    let v = srv.get(&format!("/api/v1/sweeps/{id}"));
+    assert_eq!((n(&v, "failed"), n(&v, "queued")), (2, 1), "{v}");
+    let (code, next) = claim("f");
+    assert_eq!(code, 200, "{next}");
+    assert_eq!(
+        next["spec"]["bed"]["seed"],
+        json!(7),
+        "the point's next seed: {next}"
+    );
 }

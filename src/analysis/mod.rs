@@ -14,6 +14,7 @@
 pub mod fit;
 pub mod lateral;
 pub mod normalise;
+pub mod refine;
 pub mod replicates;
 pub mod segmented;
 pub mod stats;

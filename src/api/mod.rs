@@ -11,9 +11,9 @@ use crate::curve::Curve;
 use crate::protocol::{
     default_limit, CheckpointQuery, ClaimRequest, CompleteReply, CompleteRequest, CurveView,
     ErrorBody, FailRequest, FieldQuery, FitOutcome, Health, HeartbeatAction, HeartbeatReply,
-    KMuQuery, Lease, PageQuery, Progress, RunCounts, RunPage, RunState, RunStateReply, RunView,
-    RunsQuery, SweepCancelled, SweepCreated, SweepPage, SweepSpecBody, SweepState, SweepView,
-    TableFormat, WorkerList, WorkerView,
+    KMuQuery, Lease, PageQuery, Progress, RefinedValue, RunCounts, RunPage, RunState,
+    RunStateReply, RunView, RunsQuery, SweepCancelled, SweepCreated, SweepPage, SweepSpecBody,
+    SweepState, SweepView, TableFormat, WorkerList, WorkerView,
 };
 use crate::runner::RunRecord;
 use crate::spec::{RawRunSpec, RunSpec};
@@ -306,6 +306,9 @@ pub struct AppState {
     store: Store,
     cfg: Arc<ServerConfig>,
     metrics: Arc<Metrics>,
+    /// Held while the server decides what a sweep runs next (replicates, refinement), so
+    /// that two completions at once do not both queue the same seeds or values.
+    decide: Arc<tokio::sync::Mutex<()>>,
 }
 
 /// The server's errors outside requests.
@@ -328,6 +331,7 @@ pub async fn serve(cfg: ServerConfig) -> Result<(), ServeError> {
         store: store.clone(),
         cfg: Arc::new(cfg),
         metrics: Arc::new(Metrics::new()),
+        decide: Arc::default(),
     });
     axum::serve(listener, app)
         .with_graceful_shutdown(shutdown_signal())
@@ -614,7 +618,11 @@ async fn metrics(State(st): State<AppState>) -> ApiResult<Response> {
 
 // ------------------------------------------------------------------------ sweeps
 
-fn sweep_view(row: &crate::store::SweepRow, counts: &Counts) -> ApiResult<SweepView> {
+fn sweep_view(
+    row: &crate::store::SweepRow,
+    counts: &Counts,
+    refined: Vec<RefinedValue>,
+) -> ApiResult<SweepView> {
     let spec: Value = serde_json::from_str(&row.spec_json).map_err(StoreError::from)?;
     let settled = (counts.done + counts.failed + counts.cancelled) as f64;
     let progress = if counts.total > 0 {
@@ -662,7 +670,22 @@ fn sweep_view(row: &crate::store::SweepRow, counts: &Counts) -> ApiResult<SweepV
         progress,
         eta_s,
         finished: open == 0,
+        refined,
     })
+}
+
+/// The refined values of some sweeps, by sweep.
+async fn refined_views(st: &AppState, ids: &[i64]) -> ApiResult<Vec<Vec<RefinedValue>>> {
+    let all = st.store.refined_values_of(ids).await?;
+    Ok(ids
+        .iter()
+        .map(|id| {
+            all.iter()
+                .filter(|(s, _, _)| s == id)
+                .map(|&(_, value, reason)| RefinedValue { value, reason })
+                .collect()
+        })
+        .collect())
 }
 
 /// Create a sweep from a sweep spec (docs/model.md "Sweeps"): every run is checked with
@@ -687,13 +710,19 @@ async fn create_sweep(
     check_budget(&st.cfg, &runs)?;
     let (id, cached) = st.store.create_sweep(&spec, &runs).await?;
     tracing::info!(sweep = id, runs = runs.len(), cached, "sweep created");
-    if spec.replicates.is_some() && cached > 0 {
-        // points whose first seeds all came from the cache are decided now: no completion
-        // will come to decide them
-        for point in 0..spec.run_count() {
-            if let Err(e) = replicate_point(&st, id, &spec, point).await {
-                tracing::warn!(sweep = id, point, error = %e, "replicates: could not decide");
+    if cached > 0 {
+        // points whose first seeds all came from the cache are decided now, and a sweep
+        // answered whole is refined now: no completion will come to decide them
+        let _deciding = st.decide.lock().await;
+        if spec.replicates.is_some() {
+            for point in 0..spec.run_count() {
+                if let Err(e) = replicate_point(&st, id, &spec, point).await {
+                    tracing::warn!(sweep = id, point, error = %e, "replicates: could not decide");
+                }
             }
+        }
+        if let Err(e) = refine(&st, id, &spec).await {
+            tracing::warn!(sweep = id, error = %e, "refine: could not decide");
         }
     }
     Ok((
@@ -718,10 +747,12 @@ async fn list_sweeps(
     let (rows, total) = st.store.list_sweeps(limit, offset).await?;
     let ids: Vec<i64> = rows.iter().map(|r| r.id).collect();
     let counts = st.store.sweeps_counts(&ids).await?;
+    let refined = refined_views(&st, &ids).await?;
     let items = rows
         .iter()
         .zip(&counts)
-        .map(|(row, (_, c))| sweep_view(row, c))
+        .zip(refined)
+        .map(|((row, (_, c)), r)| sweep_view(row, c, r))
         .collect::<ApiResult<Vec<_>>>()?;
     Ok(Json(SweepPage {
         items,
@@ -742,7 +773,8 @@ async fn get_sweep(
 ) -> ApiResult<Json<SweepView>> {
     let row = st.store.get_sweep(id).await?;
     let counts = st.store.sweep_counts(id).await?;
-    Ok(Json(sweep_view(&row, &counts)?))
+    let refined = refined_views(&st, &[id]).await?.pop().unwrap_or_default();
+    Ok(Json(sweep_view(&row, &counts, refined)?))
 }
 
 /// Cancel a sweep: queued runs are cancelled now, leased ones at their next heartbeat or
@@ -1117,12 +1149,18 @@ async fn claim(State(st): State<AppState>, body: Body) -> ApiResult<Response> {
     }
     let t0 = Instant::now();
     let worker_id = st.store.touch_worker(&b.worker, b.slots, b.threads).await?;
-    let claim = st
+    let claimed = st
         .store
         .claim(worker_id, st.cfg.lease_ms, st.cfg.max_attempts)
         .await?;
     st.metrics.claim_seconds.observe(t0.elapsed().as_secs_f64());
-    let Some(c) = claim else {
+    for run_id in claimed.failed_for_good {
+        // a seed whose lease expired for the last time: its point, or its sweep's
+        // refinement, may need another run
+        tracing::warn!(run = run_id, "run failed for good: its lease expired");
+        after_run_ended(&st, run_id).await;
+    }
+    let Some(c) = claimed.claim else {
         return Ok(StatusCode::NO_CONTENT.into_response());
     };
     tracing::info!(run = c.run_id, worker = %b.worker, attempt = c.attempt, resume = c.has_checkpoint, "lease granted");
@@ -1333,7 +1371,7 @@ async fn complete(
         .complete(&lease, &metrics, &fit, &b.curve_csv)
         .await?;
     tracing::info!(run = run_id, result = result_id, "run done");
-    more_replicates(&st, run_id).await;
+    after_run_ended(&st, run_id).await;
     Ok(Json(CompleteReply {
         run_id,
         result_id,
@@ -1341,17 +1379,20 @@ async fn complete(
     }))
 }
 
-/// After a run of a sweep with `[replicates]` ended: decides for its grid point (the
-/// analysis' `replicates::decide`) and queues the further seeds it asks for. Seeds answered
-/// from the cache end at once, so it decides again until a seed is queued or the point is
-/// met or exhausted. The completion stands whatever happens here: errors are logged.
-async fn more_replicates(st: &AppState, run_id: i64) {
-    if let Err(e) = try_more_replicates(st, run_id).await {
-        tracing::warn!(run = run_id, error = %e, "replicates: could not decide");
+/// After a run of a sweep ended (done, or failed for good): with `[replicates]`, decides for
+/// its point (the analysis' `replicates::decide`) and queues the further seeds it asks for;
+/// with `[refine]`, once no run of the sweep is open, adds values to its axis. Seeds and
+/// values answered from the cache end at once, so both decide again until something is
+/// queued or nothing more is asked. The run's end stands whatever happens here: errors are
+/// logged.
+async fn after_run_ended(st: &AppState, run_id: i64) {
+    let _deciding = st.decide.lock().await;
+    if let Err(e) = decide_after(st, run_id).await {
+        tracing::warn!(run = run_id, error = %e, "replicates/refine: could not decide");
     }
 }
 
-async fn try_more_replicates(st: &AppState, run_id: i64) -> ApiResult<()> {
+async fn decide_after(st: &AppState, run_id: i64) -> ApiResult<()> {
     let run = st.store.get_run(run_id).await?;
     let row = st.store.get_sweep(run.sweep_id).await?;
     if row.state != "active" {
@@ -1359,15 +1400,26 @@ async fn try_more_replicates(st: &AppState, run_id: i64) -> ApiResult<()> {
     }
     let sweep = crate::sweep::SweepSpec::from_json(&row.spec_json)
         .map_err(|e| ApiError::Internal(e.to_string()))?;
-    if sweep.replicates.is_none() {
-        return Ok(());
+    if sweep.replicates.is_some() {
+        let point = sweep.point_of(run.idx as usize);
+        replicate_point(st, run.sweep_id, &sweep, point).await?;
     }
-    let point = sweep.point_of(run.idx as usize);
-    replicate_point(st, run.sweep_id, &sweep, point).await
+    refine(st, run.sweep_id, &sweep).await
 }
 
-/// Decides grid point `point` of sweep `sweep_id` and queues the seeds it asks for (see
-/// [`more_replicates`]).
+/// The values a `[refine]` has added so far to sweep `sweep_id`'s axis.
+async fn added_values(st: &AppState, sweep_id: i64) -> ApiResult<Vec<f64>> {
+    Ok(st
+        .store
+        .refined_values(sweep_id)
+        .await?
+        .into_iter()
+        .map(|(v, _)| v)
+        .collect())
+}
+
+/// Decides point `point` of sweep `sweep_id` and queues the seeds it asks for (see
+/// [`after_run_ended`]).
 async fn replicate_point(
     st: &AppState,
     sweep_id: i64,
@@ -1378,6 +1430,7 @@ async fn replicate_point(
     let Some(rep) = sweep.replicates else {
         return Ok(());
     };
+    let added = added_values(st, sweep_id).await?;
     let (lo, hi) = ((point * rep.max) as i64, ((point + 1) * rep.max) as i64);
     loop {
         let runs = st.store.runs_in_range(sweep_id, lo, hi).await?;
@@ -1395,7 +1448,7 @@ async fn replicate_point(
         match decide(&done, open, next, &rep.rule()) {
             Decision::More(k) => {
                 let more = (next..next + k)
-                    .map(|i| sweep.replicate(point, i))
+                    .map(|i| sweep.replicate(point, i, &added))
                     .collect::<Result<Vec<_>, _>>()
                     .map_err(ApiError::Invalid)?;
                 let cached = st.store.add_runs(sweep_id, &more, sweep.recompute).await?;
@@ -1419,6 +1472,81 @@ async fn replicate_point(
     }
 }
 
+/// With `[refine]` and no run of the sweep open: the analysis' `refine::candidates` on the
+/// finished runs, grouped into lines along the axis (every other parameter but the seed
+/// fixed); the values it returns are stored with their runs (with `[replicates]`, their first
+/// `min` seeds). Values whose runs all come from the cache are decided again at once.
+async fn refine(st: &AppState, sweep_id: i64, sweep: &crate::sweep::SweepSpec) -> ApiResult<()> {
+    use crate::analysis::refine::{candidates, Line};
+    let Some(rule) = &sweep.refine else {
+        return Ok(());
+    };
+    let grid_values = sweep.refine_values();
+    loop {
+        let counts = st.store.sweep_counts(sweep_id).await?;
+        if counts.queued + counts.leased > 0 {
+            return Ok(());
+        }
+        let added = added_values(st, sweep_id).await?;
+        let have = grid_values.len() + added.len();
+        if have >= rule.max_points {
+            return Ok(());
+        }
+        // the lines: runs by their parameters but the axis and the seed
+        let mut lines: BTreeMap<String, Line> = BTreeMap::new();
+        for r in st.store.list_runs(sweep_id, Some("done")).await? {
+            let mut params: BTreeMap<String, Value> =
+                serde_json::from_str(&r.params_json).map_err(StoreError::from)?;
+            let Some(x) = params.remove(&rule.axis).and_then(|v| v.as_f64()) else {
+                continue;
+            };
+            params.remove(crate::analysis::table::SEED_FIELD);
+            let fit: Option<CurveFit> = r
+                .fit_json
+                .as_deref()
+                .and_then(|t| serde_json::from_str(t).ok());
+            if let Some(fit) = fit {
+                let key = serde_json::to_string(&params).map_err(StoreError::from)?;
+                lines.entry(key).or_default().push((x, fit.slope));
+            }
+        }
+        let lines: Vec<Line> = lines.into_values().collect();
+        let values: Vec<f64> = grid_values.iter().chain(&added).copied().collect();
+        let new = candidates(&values, &lines, (rule.max_points - have).min(2));
+        if new.is_empty() {
+            tracing::info!(
+                sweep = sweep_id,
+                values = have,
+                "refine: nothing more to add"
+            );
+            return Ok(());
+        }
+        let all: Vec<f64> = added
+            .iter()
+            .copied()
+            .chain(new.iter().map(|c| c.value))
+            .collect();
+        let mut runs = Vec::new();
+        for point in sweep.added_points(added.len(), &all) {
+            runs.extend(sweep.first_runs(point, &all).map_err(ApiError::Invalid)?);
+        }
+        let stored: Vec<(f64, crate::analysis::refine::Reason)> =
+            new.iter().map(|c| (c.value, c.reason)).collect();
+        let cached = st
+            .store
+            .add_refined(sweep_id, added.len(), &stored, &runs, sweep.recompute)
+            .await?;
+        tracing::info!(sweep = sweep_id, added = ?stored, runs = runs.len(), cached, "refine: values added");
+        if cached < runs.len() {
+            return Ok(());
+        }
+        // every new run came from the cache: decide the new points' replicates, then go on
+        for point in sweep.added_points(added.len(), &all) {
+            replicate_point(st, sweep_id, sweep, point).await?;
+        }
+    }
+}
+
 /// Report a failed attempt: the run is queued again, or failed after `--max-attempts`.
 #[utoipa::path(post, path = "/leases/{lease}/fail", tag = "work", security(("bearer" = [])),
     params(("lease" = String, Path, description = "Lease token")), request_body = FailRequest,
@@ -1435,7 +1563,7 @@ async fn fail(
     tracing::warn!(error = %b.error, %state, "run attempt failed");
     if state == RunState::Failed {
         // a seed failed for good: its point may need another
-        more_replicates(&st, run_id).await;
+        after_run_ended(&st, run_id).await;
     }
     Ok(Json(RunStateReply { state }))
 }

@@ -11,6 +11,7 @@ use demsweep::analysis::{
 use demsweep::curve::Curve;
 use demsweep::report::plots::{CurveFitFigure, FieldFigure, Figure, KMuFigure, LateralFigure};
 use demsweep::runner::{read_run_dir, RunRecord};
+use demsweep::sweep::ReplicateTarget;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -116,9 +117,16 @@ pub fn exec_table(command: TableCommand) -> Result<()> {
             ..
         } => k_mu_of_sweep(id, format, &remote),
         TableCommand::KMu {
-            dirs, format, plot, ..
+            dirs,
+            format,
+            plot,
+            target,
+            ..
         } => {
-            let t = k_mu_table(&run_summaries(&dirs)?);
+            let mut t = k_mu_table(&run_summaries(&dirs)?);
+            if let Some((measure, rule)) = target.rule()? {
+                t.mark_targets(|g| measure.summary(g), &rule);
+            }
             print_text(&t.render(format.into())?);
             if let Some(p) = plot {
                 KMuFigure {
@@ -139,8 +147,9 @@ pub fn exec_table(command: TableCommand) -> Result<()> {
             x_scale,
             x_label,
             remote,
+            target,
         } => {
-            let t: demsweep::analysis::FieldTable = match sweep {
+            let mut t: demsweep::analysis::FieldTable = match sweep {
                 Some(id) => {
                     let c = client(&remote)?;
                     let path = format!(
@@ -152,6 +161,9 @@ pub fn exec_table(command: TableCommand) -> Result<()> {
                 }
                 None => field_table(&run_summaries(&dirs)?, &field),
             };
+            if let Some((measure, rule)) = target.rule()? {
+                t.mark_targets(|g| measure.summary(g), &rule);
+            }
             if let Some(path) = &plot {
                 FieldFigure {
                     table: &t,
@@ -183,6 +195,8 @@ pub enum TableCommand {
         plot: Option<PathBuf>,
         #[command(flatten)]
         remote: RemoteArgs,
+        #[command(flatten)]
+        target: TargetArgs,
     },
     /// K against any swept field (e.g. intruder.radius, material.density, intruder.shape).
     Field {
@@ -207,7 +221,67 @@ pub enum TableCommand {
         x_label: Option<String>,
         #[command(flatten)]
         remote: RemoteArgs,
+        #[command(flatten)]
+        target: TargetArgs,
     },
+}
+
+/// `--target`/`--rel-ci`/`--min-seeds`: mark which rows of run folders meet a precision, as
+/// a sweep's `[replicates]` marks its tables on the server.
+#[derive(clap::Args)]
+pub struct TargetArgs {
+    /// Mark each row whose mean of this measure has a 95% interval within --rel-ci of it
+    /// (run folders; a sweep's tables are marked by its own [replicates]).
+    #[arg(long, value_enum, requires = "rel_ci", conflicts_with = "sweep")]
+    target: Option<TargetArg>,
+    /// The wanted half-width of the 95% interval relative to |mean|, in (0, 1).
+    #[arg(long, requires = "target")]
+    rel_ci: Option<f64>,
+    /// Fewest seeds with which a row counts as met (at least 2).
+    #[arg(long, default_value_t = 3, requires = "target")]
+    min_seeds: usize,
+}
+
+/// The measures of `--target`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum TargetArg {
+    /// The second slope k.
+    #[value(name = "k")]
+    Slope,
+    /// K = lg k.
+    #[value(name = "K")]
+    SlopeLg,
+    /// h0/R̃.
+    #[value(name = "h0")]
+    Breakpoint,
+}
+
+impl TargetArgs {
+    /// The measure and rule, checked (the rules of `[replicates]`), when asked for.
+    fn rule(&self) -> Result<Option<(ReplicateTarget, demsweep::analysis::replicates::Rule)>> {
+        let (Some(target), Some(rel_ci)) = (self.target, self.rel_ci) else {
+            return Ok(None);
+        };
+        anyhow::ensure!(
+            rel_ci.is_finite() && rel_ci > 0.0 && rel_ci < 1.0,
+            "--rel-ci: must lie in (0, 1): the 95% interval's half-width relative to the mean"
+        );
+        anyhow::ensure!(
+            self.min_seeds >= 2,
+            "--min-seeds: must be at least 2: an interval needs two seeds"
+        );
+        let measure = match target {
+            TargetArg::Slope => ReplicateTarget::Slope,
+            TargetArg::SlopeLg => ReplicateTarget::SlopeLg,
+            TargetArg::Breakpoint => ReplicateTarget::Breakpoint,
+        };
+        let rule = demsweep::analysis::replicates::Rule {
+            rel_ci,
+            min: self.min_seeds,
+            max: self.min_seeds,
+        };
+        Ok(Some((measure, rule)))
+    }
 }
 
 fn k_mu_of_sweep(sweep: i64, format: Format, remote: &RemoteArgs) -> Result<()> {

@@ -339,7 +339,7 @@ fn plan(file: &Path, rate: f64, cores: usize) -> Result<()> {
         // the worst case: every point runs to max seeds
         let worst: Vec<demsweep::sweep::SweepRun> = (0..sweep.run_count())
             .flat_map(|p| (0..r.max).map(move |i| (p, i)))
-            .map(|(p, i)| sweep.replicate(p, i))
+            .map(|(p, i)| sweep.replicate(p, i, &[]))
             .collect::<Result<_, _>>()?;
         let w = demsweep::sweep::Plan::of(&worst);
         println!(

@@ -34,6 +34,10 @@ pub struct SweepData {
     pub id: i64,
     pub name: String,
     pub runs: Vec<ReportRun>,
+    /// The sweep's `[replicates]`: its rows are marked target met or not.
+    pub replicates: Option<crate::sweep::Replicates>,
+    /// The values its `[refine]` added, in order.
+    pub refined: Vec<crate::protocol::RefinedValue>,
 }
 
 /// The files a report wrote.
@@ -138,7 +142,10 @@ pub fn write_sweep_report(out: &Path, data: &SweepData) -> Result<ReportFiles, R
         .iter()
         .map(|r| RunSummary::from_spec(&r.spec, r.fit.clone()))
         .collect::<Result<_, _>>()?;
-    let table = k_mu_table(&summaries);
+    let mut table = k_mu_table(&summaries);
+    if let Some(r) = &data.replicates {
+        table.mark_targets(|g| r.target.summary(g), &r.rule());
+    }
     let k_mu_markdown = table.to_markdown();
     std::fs::write(out.join("k_mu.md"), &k_mu_markdown).map_err(|e| io(out, e))?;
     std::fs::write(out.join("k_mu.csv"), table.to_csv()?).map_err(|e| io(out, e))?;
@@ -171,6 +178,27 @@ pub fn write_sweep_report(out: &Path, data: &SweepData) -> Result<ReportFiles, R
         n = data.runs.len()
     );
     html.push_str("<h2>K(μ)</h2>\n");
+    if let Some(r) = &data.replicates {
+        html.push_str(&format!(
+            "<p>Replicates: seeds per point until the 95% interval of the mean of {} is within \
+             ±{}% of it, {}–{} seeds.</p>\n",
+            r.target.name(),
+            r.rel_ci * 100.0,
+            r.min,
+            r.max
+        ));
+    }
+    if !data.refined.is_empty() {
+        let added: Vec<String> = data
+            .refined
+            .iter()
+            .map(|v| format!("{} ({})", v.value, v.reason.as_str()))
+            .collect();
+        html.push_str(&format!(
+            "<p>Values added by refinement, in order: {}.</p>\n",
+            html_escape(&added.join(", "))
+        ));
+    }
     html.push_str(&table.to_html());
     html.push_str("<h2>Runs</h2>\n<table><tr><th>run</th><th>grid point</th><th>h0/R̃</th><th>k</th><th>K = lg k</th><th>K (bulk)</th><th>R² (2nd segment)</th></tr>\n");
     for r in &data.runs {

@@ -6,6 +6,7 @@
 //! Times are Unix milliseconds; every write that must be atomic is one statement or one
 //! transaction.
 
+use crate::analysis::refine::Reason;
 use crate::protocol::{Progress, RunState};
 use crate::sweep::{SweepRun, SweepSpec};
 use serde::Serialize;
@@ -187,6 +188,14 @@ pub enum StoredCheckpoint {
     Chunks { upload: i64, chunks: i64 },
     /// One blob, as servers before chunked uploads stored it.
     Whole(Vec<u8>),
+}
+
+/// What a claim did: the lease it granted, if a run was queued, and the runs whose expired
+/// leases it failed for good.
+#[derive(Debug, Clone)]
+pub struct Claimed {
+    pub claim: Option<Claim>,
+    pub failed_for_good: Vec<i64>,
 }
 
 /// A granted lease.
@@ -455,6 +464,75 @@ impl Store {
         Ok(cached)
     }
 
+    /// The values a `[refine]` added to sweep `sweep_id`'s axis, in the order they were added.
+    pub async fn refined_values(&self, sweep_id: i64) -> Result<Vec<(f64, Reason)>> {
+        Ok(self
+            .refined_values_of(&[sweep_id])
+            .await?
+            .into_iter()
+            .map(|(_, v, r)| (v, r))
+            .collect())
+    }
+
+    /// The added values of several sweeps in one query: (sweep, value, reason), by sweep and
+    /// order of addition.
+    pub async fn refined_values_of(&self, ids: &[i64]) -> Result<Vec<(i64, f64, Reason)>> {
+        if ids.is_empty() {
+            return Ok(Vec::new());
+        }
+        let marks = vec!["?"; ids.len()].join(", ");
+        let sql = format!(
+            "SELECT sweep_id, value, reason FROM refined_values WHERE sweep_id IN ({marks}) \
+             ORDER BY sweep_id, seq"
+        );
+        let mut q = sqlx::query(&sql);
+        for id in ids {
+            q = q.bind(id);
+        }
+        q.fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(|r| {
+                let reason: String = r.try_get(2)?;
+                let reason = Reason::parse(&reason).ok_or_else(|| StoreError::Corrupt {
+                    what: "refined value reason",
+                    value: reason.clone(),
+                })?;
+                Ok((r.try_get(0)?, r.try_get(1)?, reason))
+            })
+            .collect()
+    }
+
+    /// Adds values to a refined axis (after the `from` already there) and their runs, in one
+    /// transaction. Returns how many runs came from the cache.
+    pub async fn add_refined(
+        &self,
+        sweep_id: i64,
+        from: usize,
+        values: &[(f64, Reason)],
+        runs: &[SweepRun],
+        recompute: bool,
+    ) -> Result<usize> {
+        let now = now_ms();
+        let mut tx = self.pool.begin().await?;
+        for (k, (value, reason)) in values.iter().enumerate() {
+            sqlx::query(
+                "INSERT INTO refined_values (sweep_id, seq, value, reason, created_at) \
+                 VALUES (?, ?, ?, ?, ?)",
+            )
+            .bind(sweep_id)
+            .bind((from + k) as i64)
+            .bind(value)
+            .bind(reason.as_str())
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        }
+        let cached = Self::insert_runs(&mut tx, sweep_id, runs, recompute, now).await?;
+        tx.commit().await?;
+        Ok(cached)
+    }
+
     /// The runs of a sweep with index in `lo..hi` (one point's replicates): (index, state,
     /// fit JSON of its result).
     pub async fn runs_in_range(
@@ -703,7 +781,7 @@ impl Store {
         tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
         now: i64,
         max_attempts: i64,
-    ) -> Result<u64> {
+    ) -> Result<Vec<i64>> {
         sqlx::query(
             "UPDATE leases SET ended_at = ?1, outcome = 'expired' WHERE token IN \
              (SELECT lease_token FROM runs WHERE state = 'leased' AND lease_expires < ?1)",
@@ -711,37 +789,39 @@ impl Store {
         .bind(now)
         .execute(&mut **tx)
         .await?;
-        Ok(sqlx::query(concat!(
+        sqlx::query(concat!(
             "UPDATE runs SET failures = failures + 1, \
                  last_error = 'lease expired: the worker stopped sending heartbeats', \
                  state = CASE WHEN ",
             sweep_cancelled!(),
             " THEN 'cancelled' WHEN failures + 1 >= ?2 THEN 'failed' ELSE 'queued' END, \
                  lease_token = NULL, lease_expires = NULL, updated_at = ?1 \
-                 WHERE state = 'leased' AND lease_expires < ?1"
+                 WHERE state = 'leased' AND lease_expires < ?1 RETURNING id, state"
         ))
         .bind(now)
         .bind(max_attempts)
-        .execute(&mut **tx)
+        .fetch_all(&mut **tx)
         .await?
-        .rows_affected())
+        .iter()
+        .filter_map(|r| match r.try_get::<String, _>(1) {
+            Ok(state) if state == "failed" => Some(r.try_get(0).map_err(StoreError::from)),
+            Ok(_) => None,
+            Err(e) => Some(Err(e.into())),
+        })
+        .collect()
     }
 
     /// Claims the next queued run (lowest id) in one atomic UPDATE, after ending the leases
     /// that expired (`reap_expired`). Both steps use partial indexes, so a claim
     /// costs the same at 100 and at 50,000 queued runs. A queued run always belongs to an
     /// active sweep: cancel, release, fail and expiry cancel the runs of a cancelled one.
-    pub async fn claim(
-        &self,
-        worker_id: i64,
-        lease_ms: i64,
-        max_attempts: i64,
-    ) -> Result<Option<Claim>> {
+    /// Also returns the runs that the expiry failed for good (their sweeps decide again).
+    pub async fn claim(&self, worker_id: i64, lease_ms: i64, max_attempts: i64) -> Result<Claimed> {
         let now = now_ms();
         let token = random_hex(16)?;
         let expires = now + lease_ms;
         let mut tx = self.pool.begin().await?;
-        Self::reap_expired(&mut tx, now, max_attempts).await?;
+        let failed_for_good = Self::reap_expired(&mut tx, now, max_attempts).await?;
         let row = sqlx::query(
             "UPDATE runs SET state = 'leased', lease_token = ?1, lease_expires = ?2, \
              worker_id = ?3, attempts = attempts + 1, updated_at = ?4 \
@@ -758,7 +838,10 @@ impl Store {
         .await?;
         let Some(row) = row else {
             tx.commit().await?;
-            return Ok(None);
+            return Ok(Claimed {
+                claim: None,
+                failed_for_good,
+            });
         };
         let run_id: i64 = row.try_get(0)?;
         sqlx::query(
@@ -776,15 +859,18 @@ impl Store {
             .await?
             .is_some();
         tx.commit().await?;
-        Ok(Some(Claim {
-            lease: token,
-            run_id,
-            sweep_id: row.try_get(1)?,
-            spec_json: row.try_get(2)?,
-            expires_at: expires,
-            attempt: row.try_get(3)?,
-            has_checkpoint,
-        }))
+        Ok(Claimed {
+            claim: Some(Claim {
+                lease: token,
+                run_id,
+                sweep_id: row.try_get(1)?,
+                spec_json: row.try_get(2)?,
+                expires_at: expires,
+                attempt: row.try_get(3)?,
+                has_checkpoint,
+            }),
+            failed_for_good,
+        })
     }
 
     /// The run and its spec under a current lease.

@@ -246,6 +246,18 @@ pub struct KMuSeries {
     pub params: BTreeMap<String, Value>,
     pub rows: Vec<KMuRow>,
     pub eq10: Vec<Eq10Fit>,
+    /// The break of k(μ) on each basis (material, bulk): two lines meeting at μ_c, fitted
+    /// over every run, with μ_c's 95% interval (crate::analysis::refine::fit_break).
+    #[serde(default)]
+    pub breaks: Vec<BreakRow>,
+}
+
+/// The break of one series' k(μ) on one basis, or why there is none.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BreakRow {
+    pub basis: Basis,
+    pub fit: Option<crate::analysis::refine::BreakFit>,
+    pub reason: Option<String>,
 }
 
 impl KMuSeries {
@@ -428,6 +440,7 @@ pub fn k_mu_table(runs: &[RunSummary]) -> KMuTable {
             rows.push((mu, GroupStats::of(group_runs)));
         }
         let mut eq10 = Vec::new();
+        let mut breaks = Vec::new();
         for basis in [Basis::Material, Basis::Bulk] {
             for branch in [Branch::Low, Branch::High] {
                 let pts = points
@@ -435,6 +448,19 @@ pub fn k_mu_table(runs: &[RunSummary]) -> KMuTable {
                     .map_or(&[][..], Vec::as_slice);
                 eq10.push(fit_eq10(basis, branch, pts));
             }
+            // both branches' runs: the break is where they meet
+            let all: Vec<(f64, f64)> = [Branch::Low, Branch::High]
+                .iter()
+                .filter_map(|b| points.get(&(basis as u8, *b as u8)))
+                .flatten()
+                .copied()
+                .collect();
+            let fit = crate::analysis::refine::fit_break(&all);
+            breaks.push(BreakRow {
+                basis,
+                reason: fit.as_ref().err().map(|e| e.to_string()),
+                fit: fit.ok(),
+            });
         }
         let fit_at = |basis: Basis, mu: f64| {
             eq10.iter()
@@ -456,6 +482,7 @@ pub fn k_mu_table(runs: &[RunSummary]) -> KMuTable {
             params: g.params,
             rows,
             eq10,
+            breaks,
         });
     }
     KMuTable {
@@ -556,6 +583,20 @@ mod tests {
         assert!((row.stats.k_lg_bulk.mean.unwrap() - paper_k_lg(0.3)).abs() < 1e-6);
         assert!((row.k_lg_bulk_fit.unwrap() - paper_k_lg(0.3)).abs() < 1e-6);
         assert!((row.stats.k_lg.mean.unwrap() - (paper_k_lg(0.3) + PHI.log10())).abs() < 1e-6);
+        // the break, from the runs alone: the paper's branches would meet at 19 / 37.8 =
+        // 0.5026, but its k jumps by 0.1 at μ = 0.5 (the point at 0.5 is on the upper line), so
+        // the continuous two-line fit puts it at 0.501, inside a narrow interval
+        let bulk = s.breaks.iter().find(|b| b.basis == Basis::Bulk).unwrap();
+        let fit = bulk.fit.unwrap();
+        assert!((fit.at - 0.5013).abs() < 1e-3, "{bulk:?}");
+        assert!(
+            fit.lo.unwrap() >= 0.499 && fit.hi.unwrap() <= 0.504,
+            "{bulk:?}"
+        );
+        assert_eq!((fit.n_runs, fit.n_values), (18, 9));
+        let md = table.to_markdown();
+        assert!(md.contains("μ_c = 0.501 [0.500, 0.502]"), "{md}");
+        assert!(table.to_html().contains("μ_c = 0.501"));
         // The paper's own check value: K(μ = 0.23) = 1.139 (Eq. 10 gives lg 12.73 = 1.105;
         // the paper's 1.139 is its measured point, 0.034 off its own fit).
         assert!((paper_k_lg(0.23) - 1.105).abs() < 0.001);

@@ -2,7 +2,7 @@
 //! row, units in the headers, written by the `csv` crate) and JSON. One renderer per format,
 //! for the CLI, the API and the report alike.
 
-use super::{cell, FieldTable, GroupStats, KMuTable};
+use super::{cell, BreakRow, FieldTable, GroupStats, KMuTable};
 use crate::analysis::stats::Summary;
 use crate::analysis::AnalysisError;
 use serde::Serialize;
@@ -149,19 +149,26 @@ fn stats_csv(s: &GroupStats) -> Vec<String> {
 
 const STATS_MD_HEADER: &str = "| runs | fitted | h0 at bound | k | k 95% CI | k_bulk | K = lg k | K 95% CI | K_bulk | h0/R̃ | h0/d |";
 
-/// The runs a row leaves out of a mean, each with its reason (markdown list items).
-fn left_out_md(s: &mut String, row: &str, stats: &GroupStats) {
-    for reason in &stats.left_out {
-        let _ = writeln!(s, "- {row}: left out: {reason}");
-    }
+/// What a row says beside its numbers: the runs it leaves out of a mean, each with its
+/// reason, and whether its target was met.
+fn row_notes(row: &str, stats: &GroupStats) -> Vec<String> {
+    let mut out: Vec<String> = stats
+        .left_out
+        .iter()
+        .map(|reason| format!("{row}: left out: {reason}"))
+        .collect();
     match stats.target_met {
-        Some(true) => {
-            let _ = writeln!(s, "- {row}: target met with {} seeds", stats.n_runs);
-        }
-        Some(false) => {
-            let _ = writeln!(s, "- {row}: target not met with {} seeds", stats.n_runs);
-        }
+        Some(true) => out.push(format!("{row}: target met with {} seeds", stats.n_runs)),
+        Some(false) => out.push(format!("{row}: target not met with {} seeds", stats.n_runs)),
         None => {}
+    }
+    out
+}
+
+/// [`row_notes`] as markdown list items.
+fn left_out_md(s: &mut String, row: &str, stats: &GroupStats) {
+    for note in row_notes(row, stats) {
+        let _ = writeln!(s, "- {note}");
     }
 }
 
@@ -261,6 +268,31 @@ impl Table for FieldTable {
     }
 }
 
+/// What the break lines of a K(μ) table say.
+const BREAK_INTRO: &str = "Break of k(μ): two lines of k against μ meeting at μ_c, fitted \
+    over every run, with the profile-likelihood 95% interval of μ_c (the paper fixes it at \
+    0.5; its two branches meet at 0.503):";
+
+/// One basis' break: "μ_c = 0.503 [0.46, 0.55]; dk/dμ 41.0 below, 3.2 above; 18 runs at 6 μ",
+/// an open end of the interval shown as "≤ 0.2" or "≥ 0.8".
+fn break_text(b: &BreakRow) -> String {
+    let Some(f) = &b.fit else {
+        return format!("not fitted: {}", b.reason.as_deref().unwrap_or("no runs"));
+    };
+    let interval = match (f.lo, f.hi) {
+        (Some(lo), Some(hi)) => format!(
+            " [{}{lo:.3}, {}{hi:.3}]",
+            if f.lo_open { "≤ " } else { "" },
+            if f.hi_open { "≥ " } else { "" }
+        ),
+        _ => " (no interval: the two lines fit the runs exactly)".to_string(),
+    };
+    format!(
+        "μ_c = {:.3}{interval}; dk/dμ {:.1} below, {:.1} above; {} runs at {} μ",
+        f.at, f.slope_below, f.slope_above, f.n_runs, f.n_values
+    )
+}
+
 impl Table for KMuTable {
     /// A markdown report: per series the K(μ) rows and the Eq. 10 fits beside the paper's.
     fn to_markdown(&self) -> String {
@@ -324,6 +356,10 @@ impl Table for KMuTable {
             for f in series.eq10.iter().filter(|f| f.reason.is_some()) {
                 let reason = f.reason.as_deref().unwrap_or_default();
                 let _ = writeln!(s, "- {}, {}: {reason}", f.basis.label(), f.range);
+            }
+            let _ = writeln!(s, "\n{BREAK_INTRO}\n");
+            for b in &series.breaks {
+                let _ = writeln!(s, "- {}: {}", b.basis.label(), break_text(b));
             }
             s.push('\n');
         }
@@ -399,8 +435,10 @@ impl KMuTable {
                     "fitted",
                     "h0 at bound",
                     "k",
+                    "k 95% CI",
                     "k_bulk",
                     "K = lg k",
+                    "K 95% CI",
                     "K_bulk",
                     "h0/R̃",
                     "h0/d",
@@ -420,8 +458,10 @@ impl KMuTable {
                         st.n_fitted.to_string(),
                         st.n_h0_at_bound.to_string(),
                         pm(&st.k, 2),
+                        ci(&st.k, 2),
                         pm(&st.k_bulk, 2),
                         pm(&st.k_lg, 3),
+                        ci(&st.k_lg, 3),
                         pm(&st.k_lg_bulk, 3),
                         pm(&st.h0_over_r, 3),
                         pm(&st.h0_over_d, 2),
@@ -431,9 +471,23 @@ impl KMuTable {
                     ])
                 );
             }
-            let _ = writeln!(
+            let notes: Vec<String> = series
+                .rows
+                .iter()
+                .flat_map(|r| row_notes(&format!("μ = {}", r.mu), &r.stats))
+                .collect();
+            s.push_str("</table>\n");
+            if !notes.is_empty() {
+                s.push_str("<ul>\n");
+                for note in notes {
+                    let _ = writeln!(s, "<li>{}</li>", html_escape(&note));
+                }
+                s.push_str("</ul>\n");
+            }
+            let _ =
+                writeln!(
                 s,
-                "</table>\n<p>Eq. 10, k = a + b μ by least squares on k (± standard error):</p>\n<table>\n{}",
+                "<p>Eq. 10, k = a + b μ by least squares on k (± standard error):</p>\n<table>\n{}",
                 head(&["basis", "branch", "runs", "μ values", "a", "b", "R²", "paper a", "paper b"])
             );
             for f in &series.eq10 {
@@ -453,7 +507,16 @@ impl KMuTable {
                     ])
                 );
             }
-            s.push_str("</table>\n");
+            let _ = writeln!(s, "</table>\n<p>{}</p>\n<ul>", html_escape(BREAK_INTRO));
+            for b in &series.breaks {
+                let _ = writeln!(
+                    s,
+                    "<li>{}: {}</li>",
+                    html_escape(b.basis.label()),
+                    html_escape(&break_text(b))
+                );
+            }
+            s.push_str("</ul>\n");
         }
         if !self.skipped.is_empty() {
             s.push_str("<ul>\n");
