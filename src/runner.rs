@@ -140,12 +140,14 @@ impl BedCache {
     }
 
     /// The cached bed of `spec`, or a new one built (calling `on_check` after every check
-    /// interval) and stored. A spec with `bed.packing` reads that file (relative to the
-    /// working directory) and keys the bed by its content as well.
+    /// interval of 1,000 steps; [`Control::Stop`] abandons the bed with
+    /// [`RunError::Stopped`], so that a cancelled run or a stopping worker does not settle a
+    /// large bed to the end) and stored. A spec with `bed.packing` reads that file (relative
+    /// to the working directory) and keys the bed by its content as well.
     pub fn get_or_build(
         &self,
         spec: &RunSpec,
-        mut on_check: impl FnMut(&BedBuilder),
+        mut on_check: impl FnMut(&BedBuilder) -> Control,
     ) -> Result<(Bed, BedSource), RunError> {
         let (key, mut builder) = match &spec.bed.preparation {
             Preparation::Packing { path, .. } => {
@@ -173,7 +175,9 @@ impl BedCache {
             }
         };
         while builder.advance() != Phase::Done {
-            on_check(&builder);
+            if matches!(on_check(&builder), Control::Stop) {
+                return Err(RunError::Stopped);
+            }
         }
         let bed = builder.finish();
         debug_assert_eq!(bed.key, key);

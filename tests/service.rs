@@ -1909,3 +1909,40 @@ fn a_seed_lost_to_expired_leases_is_replaced_by_the_next_seed() {
         "the point's next seed: {next}"
     );
 }
+
+#[test]
+fn a_cancelled_run_abandons_its_bed_and_the_worker_moves_on() {
+    // A run of a sweep that is cancelled while its bed (18,000 grains, minutes of settling)
+    // is still being poured stops at the bed's next rest check: the worker stores no bed for
+    // it and takes the next sweep's run at once.
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("cancel-bed", &[]);
+    let cache = srv.dir.join("beds");
+    let big = json!({ "bed": { "width": 0.1, "length": 0.1, "height": 0.06, "seed": 3 },
+                      "intruder": { "radius": 0.01, "height": 0.025, "velocity": 0.05 } });
+    let a = srv.submit(&json!({ "name": "big", "base": big, "grid": {} }));
+    let _w = srv.worker("w", &["--bed-cache", cache.to_str().unwrap()]);
+    srv.wait_sweep(a, 60, |v| n(v, "leased") == 1);
+    std::thread::sleep(Duration::from_secs(2));
+    let (code, _) = srv.post(
+        &format!("/api/v1/sweeps/{a}/cancel"),
+        &srv.submit,
+        &json!({}),
+    );
+    assert_eq!(code, 200);
+    let b = srv.submit(&json!({ "name": "small", "base": base(0.05), "grid": {} }));
+    let v = srv.wait_sweep(b, 120, all_settled);
+    assert_eq!(n(&v, "done"), 1, "{v}");
+    let beds: Vec<_> = std::fs::read_dir(&cache)
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter(|e| e.path().extension().is_some_and(|x| x == "bed"))
+        .collect();
+    assert_eq!(
+        beds.len(),
+        1,
+        "only the small run's bed is stored: {beds:?}"
+    );
+    let va = srv.get(&format!("/api/v1/sweeps/{a}"));
+    assert_eq!(n(&va, "cancelled"), 1, "{va}");
+}

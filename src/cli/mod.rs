@@ -13,7 +13,7 @@ pub mod service;
 
 use anyhow::{bail, Context, Result};
 use demsweep::dem::bed::{grain_count, Bed, Phase};
-use demsweep::runner::{default_bed_cache, BedCache, BedSource};
+use demsweep::runner::{default_bed_cache, BedCache, BedSource, Control};
 use demsweep::spec::RunSpec;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
@@ -140,6 +140,7 @@ pub fn settled_bed(spec: &RunSpec, cache: &BedCache, quiet: bool) -> Result<(Bed
             b.ke_over_pe()
         ));
         pb.tick();
+        Control::Continue
     })?;
     pb.finish_and_clear();
     let wall = t0.elapsed().as_secs_f64();

@@ -252,7 +252,8 @@ async fn run_lease(s: &Arc<Shared>, slot: usize, lease: Lease) {
             _ = tick.tick() => {
                 if s.stop.load(Ordering::SeqCst) {
                     let since = *stopping_since.get_or_insert_with(Instant::now);
-                    // A bed still settling cannot be interrupted: give up waiting.
+                    // A large bed stops at its next rest check (1,000 steps, up to a minute
+                    // for 100,000 grains on one thread): give up waiting after 10 s.
                     if since.elapsed() > Duration::from_secs(10) {
                         break None;
                     }
@@ -346,7 +347,14 @@ fn solve(
 ) -> SolverResult {
     s.pool.install(|| {
         let t0 = Instant::now();
-        let (bed, bed_source) = s.cache.get_or_build(spec, |_| {})?;
+        // a cancelled run or a stopping worker abandons a bed between two rest checks
+        let (bed, bed_source) = s.cache.get_or_build(spec, |_| {
+            if s.stop.load(Ordering::SeqCst) || cancel.load(Ordering::SeqCst) {
+                Control::Stop
+            } else {
+                Control::Continue
+            }
+        })?;
         let bed_wall_s = match bed_source {
             crate::runner::BedSource::Built => t0.elapsed().as_secs_f64(),
             crate::runner::BedSource::Cache => 0.0,
