@@ -36,7 +36,11 @@ def main():
         out = subprocess.run(
             [ds, "submit", str(f), "--dry-run"], capture_output=True, text=True, check=True
         ).stdout.strip().splitlines()
-        total = out[-1]
+        # the table of first runs, the total line, then for [replicates] / [refine] their
+        # worst cases
+        at = next(i for i, l in enumerate(out) if re.match(r"\d+ runs, \d+ beds", l))
+        total, extra = out[at], out[at + 1:]
+        out = out[: at + 1]
         m = re.match(
             r"(\d+) runs, (\d+) beds: (\S+) particle-steps \((\S+) penetrating, (\S+) settling\), "
             r"about (\S+) hours on (\d+) cores at (\S+) particle-steps/s per core",
@@ -56,6 +60,15 @@ def main():
             f"{min(grains):,.0f}-{max(grains):,.0f} grains a run, about "
             f"{max(grains) * 1500 / 1e9:.2g} GB of worker memory at most."
         )
+        for line in extra:
+            w = re.match(r"(replicates|refine) \((.*?)\): .*at worst (\d+) runs.*?(\S+) particle-steps.*about (\S+) hours on (\d+) cores", line)
+            if not w:
+                sys.exit(f"{f.name}: unexpected plan line: {line}")
+            what, rule, n, ps_w, h_w, c_w = w.groups()
+            sentence_new += (
+                f" With [{what}] ({rule}): at worst {n} runs, about {float(ps_w):.2g} particle-steps, "
+                f"about {human_hours(float(h_w))} on {c_w} cores."
+            )
         lines = text.split("\n")
         n_head = next(i for i, l in enumerate(lines) if not l.startswith("#"))
         head = [l[2:] if l.startswith("# ") else l[1:] for l in lines[:n_head]]

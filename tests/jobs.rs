@@ -33,9 +33,12 @@ fn every_job_file_parses_and_every_grid_point_validates() {
         }
         let sweep = SweepSpec::from_toml(&text).unwrap_or_else(|e| panic!("{stem}: {e}"));
         assert_eq!(sweep.name, stem, "a sweep is named after its file");
-        // Experiments carry several packings per point (README "Fitting curves"); the demo's sweeps
-        // trade that for a short first run, and say so in their header.
-        if !stem.starts_with("demo") {
+        // Experiments carry several packings per point (README "Fitting curves"): a seed axis,
+        // or [replicates] of at least 2 seeds; the demo's sweeps trade that for a short first
+        // run, and say so in their header.
+        if let Some(r) = &sweep.replicates {
+            assert!(r.min >= 2, "{stem}: several packings per point");
+        } else if !stem.starts_with("demo") {
             let seeds = sweep
                 .grid
                 .get("bed.seed")
@@ -45,7 +48,8 @@ fn every_job_file_parses_and_every_grid_point_validates() {
         let points = sweep
             .expand(DEFAULT_MAX_RUNS)
             .unwrap_or_else(|e| panic!("{stem}: {e}"));
-        assert_eq!(points.len(), sweep.run_count());
+        let per_point = sweep.replicates.map_or(1, |r| r.min);
+        assert_eq!(points.len(), sweep.run_count() * per_point);
         let hashes: BTreeSet<String> = points.iter().map(|r| r.spec.hash()).collect();
         assert_eq!(
             hashes.len(),

@@ -356,6 +356,24 @@ fn plan(file: &Path, rate: f64, cores: usize) -> Result<()> {
             hours(w.total_particle_steps()),
         );
     }
+    if let Some(r) = &sweep.refine {
+        // the added values lie inside the axis' range: each costs about the grid's mean run
+        let seeds = sweep.replicates.map_or(1, |r| r.max);
+        let worst = sweep.lines() * r.max_points * seeds;
+        let per_run = plan.total_particle_steps() / runs.len().max(1) as f64;
+        println!(
+            "refine ({} to {} values): at worst {} runs ({} lines × {} values × {} seeds), \
+             about {:.2e} particle-steps at the grid's mean run, about {:.1} hours on {cores} cores",
+            r.axis,
+            r.max_points,
+            worst,
+            sweep.lines(),
+            r.max_points,
+            seeds,
+            per_run * worst as f64,
+            hours(per_run * worst as f64),
+        );
+    }
     Ok(())
 }
 
