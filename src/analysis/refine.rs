@@ -70,6 +70,8 @@ pub enum BreakError {
     TooFewValues(usize),
     #[error("needs 5 or more runs (4 parameters), has {0}")]
     TooFewRuns(usize),
+    #[error("the two-line fit is singular at every break tried")]
+    Degenerate,
 }
 
 /// The distinct values of x, sorted.
@@ -151,36 +153,37 @@ pub fn fit_break(points: &[(f64, f64)]) -> Result<BreakFit, BreakError> {
         return Err(BreakError::TooFewRuns(n));
     }
     let (from, to) = (xs[1], xs[xs.len() - 2]);
-    let profile: Vec<(f64, f64, [f64; 3])> = (0..=SCAN)
+    // (scan index, c, RSS, β); the last c is `to` itself, not a rounding of it
+    let profile: Vec<(usize, f64, f64, [f64; 3])> = (0..=SCAN)
         .filter_map(|i| {
-            let c = from + (to - from) * i as f64 / SCAN as f64;
-            hinge_at(&points, c).map(|(rss, beta)| (c, rss, beta))
+            let c = if i == SCAN {
+                to
+            } else {
+                from + (to - from) * i as f64 / SCAN as f64
+            };
+            hinge_at(&points, c).map(|(rss, beta)| (i, c, rss, beta))
         })
         .collect();
-    let best = profile
+    let (_, at, rss_min, beta) = profile
         .iter()
-        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .min_by(|a, b| a.2.total_cmp(&b.2))
         .copied()
-        .ok_or(BreakError::TooFewValues(xs.len()))?;
-    let (at, rss_min, beta) = best;
+        .ok_or(BreakError::Degenerate)?;
     let df = n - 4;
-    let interval = t975(df).filter(|_| rss_min > 0.0).map(|t| {
+    // the scan indices and values of the interval's ends
+    let interval = t975(df).filter(|_| rss_min > 0.0).and_then(|t| {
         let limit = rss_min * (1.0 + t * t / df as f64);
-        let inside: Vec<f64> = profile
-            .iter()
-            .filter(|p| p.1 <= limit)
-            .map(|p| p.0)
-            .collect();
-        let lo = inside.iter().copied().fold(f64::INFINITY, f64::min);
-        let hi = inside.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        (lo, hi)
+        let mut inside = profile.iter().filter(|p| p.2 <= limit);
+        let first = inside.next()?;
+        let last = inside.last().unwrap_or(first);
+        Some(((first.0, first.1), (last.0, last.1)))
     });
     Ok(BreakFit {
         at,
-        lo: interval.map(|i| i.0),
-        hi: interval.map(|i| i.1),
-        lo_open: interval.is_some_and(|i| i.0 <= from),
-        hi_open: interval.is_some_and(|i| i.1 >= to),
+        lo: interval.map(|i| i.0 .1),
+        hi: interval.map(|i| i.1 .1),
+        lo_open: interval.is_some_and(|i| i.0 .0 == 0),
+        hi_open: interval.is_some_and(|i| i.1 .0 == SCAN),
         slope_below: beta[1],
         slope_above: beta[1] + beta[2],
         k_at: beta[0] + beta[1] * at,
@@ -296,7 +299,7 @@ pub fn break_places(b: &BreakFit) -> Vec<f64> {
 }
 
 /// The values to add to an axis that has `values` (grid and added), given its lines' runs:
-/// line by line, one for its break (when it can be fitted) and one for its bend, each the
+/// one for each line's break (when it can be fitted), then one for each line's bend, each the
 /// first of its places ([`break_places`], [`bends`]) that is at least [`MIN_GAP`] of the range
 /// from every value the axis has or is getting; at most `room` of them.
 pub fn candidates(values: &[f64], lines: &[Line], room: usize) -> Vec<Candidate> {
@@ -308,23 +311,20 @@ pub fn candidates(values: &[f64], lines: &[Line], room: usize) -> Vec<Candidate>
     let gap = MIN_GAP * range;
     let mut taken = known.clone();
     let mut out = Vec::new();
-    for line in lines {
-        let places = [
-            (
-                fit_break(line).map_or_else(|_| Vec::new(), |b| break_places(&b)),
-                Reason::Break,
-            ),
-            (bends(line), Reason::Bend),
-        ];
-        for (xs, reason) in places {
-            let free = xs
-                .into_iter()
-                .map(|x| round_to(x, range))
-                .find(|v| taken.iter().all(|t| (t - v).abs() >= gap));
-            if let Some(value) = free.filter(|_| out.len() < room) {
-                taken.push(value);
-                out.push(Candidate { value, reason });
-            }
+    // every line's break, then every line's bend
+    let breaks = lines.iter().map(|line| {
+        let places = fit_break(line).map_or_else(|_| Vec::new(), |b| break_places(&b));
+        (places, Reason::Break)
+    });
+    let places = breaks.chain(lines.iter().map(|line| (bends(line), Reason::Bend)));
+    for (xs, reason) in places {
+        let free = xs
+            .into_iter()
+            .map(|x| round_to(x, range))
+            .find(|v| taken.iter().all(|t| (t - v).abs() >= gap));
+        if let Some(value) = free.filter(|_| out.len() < room) {
+            taken.push(value);
+            out.push(Candidate { value, reason });
         }
     }
     out
@@ -448,5 +448,13 @@ mod tests {
             "{places:?}"
         );
         assert!(candidates(&values, &[], 2).is_empty());
+        // two lines (say two densities): each line's break before any line's bend
+        let other: Line = line
+            .iter()
+            .map(|&(x, k)| (x, 2.0 * k + 30.0 * x * x))
+            .collect();
+        let c = candidates(&values, &[line.clone(), other], 2);
+        assert_eq!(c.len(), 2, "{c:?}");
+        assert!(c.iter().all(|a| a.reason == Reason::Break), "{c:?}");
     }
 }

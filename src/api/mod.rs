@@ -1385,10 +1385,19 @@ async fn complete(
 /// values answered from the cache end at once, so both decide again until something is
 /// queued or nothing more is asked. The run's end stands whatever happens here: errors are
 /// logged.
+///
+/// The decision runs as a task of its own, awaited here: a client that drops its request
+/// (a worker's completion, say) cannot cut it short between two of its writes.
 async fn after_run_ended(st: &AppState, run_id: i64) {
-    let _deciding = st.decide.lock().await;
-    if let Err(e) = decide_after(st, run_id).await {
-        tracing::warn!(run = run_id, error = %e, "replicates/refine: could not decide");
+    let st = st.clone();
+    let task = tokio::spawn(async move {
+        let _deciding = st.decide.lock().await;
+        if let Err(e) = decide_after(&st, run_id).await {
+            tracing::warn!(run = run_id, error = %e, "replicates/refine: could not decide");
+        }
+    });
+    if let Err(e) = task.await {
+        tracing::warn!(run = run_id, error = %e, "replicates/refine: the decision panicked");
     }
 }
 
@@ -1512,7 +1521,9 @@ async fn refine(st: &AppState, sweep_id: i64, sweep: &crate::sweep::SweepSpec) -
         }
         let lines: Vec<Line> = lines.into_values().collect();
         let values: Vec<f64> = grid_values.iter().chain(&added).copied().collect();
-        let new = candidates(&values, &lines, (rule.max_points - have).min(2));
+        // a break and a bend per line at most, every line its turn
+        let room = (rule.max_points - have).min(2 * lines.len().max(1));
+        let new = candidates(&values, &lines, room);
         if new.is_empty() {
             tracing::info!(
                 sweep = sweep_id,
@@ -1537,10 +1548,9 @@ async fn refine(st: &AppState, sweep_id: i64, sweep: &crate::sweep::SweepSpec) -
             .add_refined(sweep_id, added.len(), &stored, &runs, sweep.recompute)
             .await?;
         tracing::info!(sweep = sweep_id, added = ?stored, runs = runs.len(), cached, "refine: values added");
-        if cached < runs.len() {
-            return Ok(());
-        }
-        // every new run came from the cache: decide the new points' replicates, then go on
+        // a new point whose first seeds all came from the cache has no completion to come:
+        // decide it now (one with seeds still open waits for them); then the loop's top
+        // returns while anything is open, or refines again
         for point in sweep.added_points(added.len(), &all) {
             replicate_point(st, sweep_id, sweep, point).await?;
         }
