@@ -175,7 +175,7 @@ pub fn fit_break(points: &[(f64, f64)]) -> Result<BreakFit, BreakError> {
         let limit = rss_min * (1.0 + t * t / df as f64);
         let mut inside = profile.iter().filter(|p| p.2 <= limit);
         let first = inside.next()?;
-        let last = inside.last().unwrap_or(first);
+        let last = inside.next_back().unwrap_or(first);
         Some(((first.0, first.1), (last.0, last.1)))
     });
     Ok(BreakFit {
