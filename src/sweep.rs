@@ -468,6 +468,17 @@ impl SweepSpec {
         }
     }
 
+    /// The most runs the sweep can come to: every point at `[replicates]`' `max` seeds, and
+    /// `[refine]` at `max_points` values.
+    pub fn worst_case_runs(&self) -> usize {
+        let seeds = self.replicates.map_or(1, |r| r.max);
+        let added = self.refine.as_ref().map_or(0, |r| {
+            let have = self.grid.get(&r.axis).map_or(0, Vec::len);
+            self.lines() * r.max_points.saturating_sub(have)
+        });
+        (self.run_count() + added).saturating_mul(seeds)
+    }
+
     /// The points of the added values `added[from..]`: for each value, one per line, after
     /// the grid's own points.
     pub fn added_points(&self, from: usize, added: &[f64]) -> std::ops::Range<usize> {
@@ -725,6 +736,7 @@ max_points = 5
         let s = SweepSpec::from_toml(REFINED).unwrap();
         assert_eq!(s.expand(DEFAULT_MAX_RUNS).unwrap().len(), 4);
         assert_eq!((s.lines(), s.refine_values()), (2, vec![0.2, 0.8]));
+        assert_eq!(s.worst_case_runs(), 10, "2 lines × 5 values");
         // two values added: points 4, 5 (μ 0.5 at both densities), 6, 7 (μ 0.35)
         let added = [0.5, 0.35];
         assert_eq!(s.added_points(0, &added), 4..8);

@@ -1318,6 +1318,23 @@ fn runs_beyond_the_servers_budget_are_refused_at_submit() {
         v["rule"].as_str().unwrap().contains("--max-sweep-bytes"),
         "{v}"
     );
+    // a sweep that may grow (replicates up to 100 seeds) is held to its worst case
+    let (code, v) = srv.post(
+        "/api/v1/sweeps",
+        &srv.submit,
+        &json!({ "name": "grows", "base": base(0.05),
+                 "grid": { "material.friction_pp": [0.1, 0.3, 0.5, 0.7, 0.9] },
+                 "replicates": { "target": "h0", "rel_ci": 0.1, "min": 2, "max": 100 } }),
+    );
+    assert_eq!(
+        (code, v["field"].clone()),
+        (422, json!("replicates.max")),
+        "{v}"
+    );
+    assert!(
+        v["rule"].as_str().unwrap().contains("at worst 500 runs"),
+        "{v}"
+    );
     let v = srv.get("/api/v1/sweeps");
     assert_eq!(v["total"], 0, "nothing queued: {v}");
     // the paper's own bed is within the default budget

@@ -69,8 +69,14 @@ pub struct ServerConfig {
 /// SQLite's default limit on one blob, bytes; checkpoint uploads must stay below it.
 pub const SQLITE_MAX_BLOB: usize = 1_000_000_000;
 
-/// Refuses runs beyond the server's budget, naming the field, the estimate and the flag.
-fn check_budget(cfg: &ServerConfig, runs: &[crate::sweep::SweepRun]) -> ApiResult<()> {
+/// Refuses runs beyond the server's budget, naming the field, the estimate and the flag. A
+/// sweep that may add runs (`[replicates]`, `[refine]`) is held to its worst case, each
+/// further run taken at the first runs' mean size.
+fn check_budget(
+    cfg: &ServerConfig,
+    runs: &[crate::sweep::SweepRun],
+    sweep: &SweepSpec,
+) -> ApiResult<()> {
     // every distinct run spec is stored once (by hash), every run its row: bound the bytes
     // one submit writes
     let mut seen = std::collections::HashSet::new();
@@ -97,6 +103,26 @@ fn check_budget(cfg: &ServerConfig, runs: &[crate::sweep::SweepRun]) -> ApiResul
                 cfg.max_sweep_bytes as f64 / 1e6
             ),
         }));
+    }
+    let worst = sweep.worst_case_runs();
+    if worst > runs.len() && !runs.is_empty() {
+        let worst_bytes = bytes as f64 * worst as f64 / runs.len() as f64;
+        if worst_bytes > cfg.max_sweep_bytes as f64 {
+            return Err(ApiError::Invalid(SweepError {
+                field: if sweep.refine.is_some() {
+                    "refine.max_points"
+                } else {
+                    "replicates.max"
+                }
+                .into(),
+                rule: format!(
+                    "at worst {worst} runs would store about {:.1} MB of specs, more than this \
+                     server's limit of {:.1} MB per sweep (--max-sweep-bytes)",
+                    worst_bytes / 1e6,
+                    cfg.max_sweep_bytes as f64 / 1e6
+                ),
+            }));
+        }
     }
     for run in runs {
         let c = crate::dem::run_cost(&run.spec);
@@ -707,7 +733,7 @@ async fn create_sweep(
     let runs = tokio::task::spawn_blocking(move || spec2.expand(max))
         .await
         .map_err(|e| ApiError::Internal(e.to_string()))??;
-    check_budget(&st.cfg, &runs)?;
+    check_budget(&st.cfg, &runs, &spec)?;
     let (id, cached) = st.store.create_sweep(&spec, &runs).await?;
     tracing::info!(sweep = id, runs = runs.len(), cached, "sweep created");
     if cached > 0 {
