@@ -204,6 +204,18 @@ impl Replicates {
     }
 
     fn check(&self, grid: &BTreeMap<String, Vec<Value>>) -> Result<(), SweepError> {
+        self.check_rule()?;
+        if grid.keys().any(|k| k.split('+').any(|p| p == SEED_FIELD)) {
+            return Err(SweepError::new(
+                format!("grid.\"{SEED_FIELD}\""),
+                "with `[replicates]` the seeds are the replicates: drop the bed.seed axis",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The rules of `rel_ci`, `min` and `max` alone (also those of `demsweep table --target`).
+    pub fn check_rule(&self) -> Result<(), SweepError> {
         if !(self.rel_ci.is_finite() && self.rel_ci > 0.0 && self.rel_ci < 1.0) {
             return Err(SweepError::new(
                 "replicates.rel_ci",
@@ -220,12 +232,6 @@ impl Replicates {
             return Err(SweepError::new(
                 "replicates.max",
                 format!("must lie in min..={MAX_REPLICATES} (min = {})", self.min),
-            ));
-        }
-        if grid.keys().any(|k| k.split('+').any(|p| p == SEED_FIELD)) {
-            return Err(SweepError::new(
-                format!("grid.\"{SEED_FIELD}\""),
-                "with `[replicates]` the seeds are the replicates: drop the bed.seed axis",
             ));
         }
         Ok(())

@@ -11,7 +11,7 @@ use demsweep::analysis::{
 use demsweep::curve::Curve;
 use demsweep::report::plots::{CurveFitFigure, FieldFigure, Figure, KMuFigure, LateralFigure};
 use demsweep::runner::{read_run_dir, RunRecord};
-use demsweep::sweep::ReplicateTarget;
+use demsweep::sweep::{ReplicateTarget, Replicates};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -262,24 +262,26 @@ impl TargetArgs {
         let (Some(target), Some(rel_ci)) = (self.target, self.rel_ci) else {
             return Ok(None);
         };
-        anyhow::ensure!(
-            rel_ci.is_finite() && rel_ci > 0.0 && rel_ci < 1.0,
-            "--rel-ci: must lie in (0, 1): the 95% interval's half-width relative to the mean"
-        );
-        anyhow::ensure!(
-            self.min_seeds >= 2,
-            "--min-seeds: must be at least 2: an interval needs two seeds"
-        );
         let measure = match target {
             TargetArg::Slope => ReplicateTarget::Slope,
             TargetArg::SlopeLg => ReplicateTarget::SlopeLg,
             TargetArg::Breakpoint => ReplicateTarget::Breakpoint,
         };
-        let rule = demsweep::analysis::replicates::Rule {
+        // the rules of a sweep's [replicates], reported with this command's flags
+        let replicates = Replicates {
+            target: measure,
             rel_ci,
             min: self.min_seeds,
             max: self.min_seeds,
         };
+        replicates.check_rule().map_err(|e| {
+            let flag = match e.field.as_str() {
+                "replicates.rel_ci" => "--rel-ci",
+                _ => "--min-seeds",
+            };
+            anyhow::anyhow!("{flag}: {}", e.rule)
+        })?;
+        let rule = replicates.rule();
         Ok(Some((measure, rule)))
     }
 }
