@@ -7,7 +7,7 @@
 //! Unknown fields are refused by the run spec's `deny_unknown_fields`; the error names the
 //! path through [`serde_path_to_error`].
 
-use crate::dem::SOLVER_VERSION;
+use crate::dem::solver_version;
 use crate::spec::{RawRunSpec, RunSpec, SpecError};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
@@ -273,7 +273,7 @@ pub struct SweepRun {
 impl SweepRun {
     /// The run's identity for the result cache: the canonical spec hash and the solver.
     pub fn identity(&self) -> (String, &'static str) {
-        (self.spec.hash(), SOLVER_VERSION)
+        (self.spec.hash(), solver_version(&self.spec))
     }
 }
 

@@ -4,7 +4,7 @@ use super::{bar, read_spec, settled_bed, with_threads, CacheArgs};
 use anyhow::{bail, Context, Result};
 use demsweep::dem::bed::grain_count;
 use demsweep::dem::bench::time_steps;
-use demsweep::dem::SOLVER_VERSION;
+use demsweep::dem::solver_version;
 use demsweep::report::vtk::VtkSeries;
 use demsweep::runner::{run_penetration, write_run_dir, BedCache, Control, RunOptions};
 use demsweep::spec::RunSpec;
@@ -331,7 +331,7 @@ fn bench_on(
         settled_bed(&spec, cache, false)?.0
     };
     let t = time_steps(bed.world, steps, timed.solver.skin);
-    println!("solver={SOLVER_VERSION}");
+    println!("solver={}", solver_version(&spec));
     println!(
         "grains={} steps={} threads={threads} dt_s={:e} skin_m={}",
         t.grains, t.steps, t.dt_s, t.skin_m

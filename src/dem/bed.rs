@@ -20,6 +20,11 @@
 //! height, [`fill_fraction`]; if the settled bed's mean top misses `bed.height` by more than
 //! [`FILL_TOLERANCE`], it is poured once more with N scaled by H / z_top.
 //!
+//! Advancing front (`bed.preparation = "front"`, [`super::front`]): the grains are placed
+//! geometrically to [`FRONT_MARGIN`] above the fill height and the placement is cut back to
+//! its longest prefix (in placement order, so every kept grain keeps its supports) whose
+//! mean column top is the fill height, and settled under gravity like a pour.
+//!
 //! The solid fraction reported is measured in the interior (one d_max away from walls, floor
 //! and surface), so wall layering does not bias it; the report also gives the fill height and
 //! the share of the weight that the side walls carry (Janssen).
@@ -31,7 +36,7 @@ use super::neighbors::{Period, Wall};
 use super::packing::Packing;
 use super::vec3::Vec3;
 use super::world::World;
-use super::{laws, time_step, GRAVITY, SOLVER_VERSION};
+use super::{laws, solver_version, time_step, GRAVITY};
 use crate::spec::{sha256_hex, Friction, Lateral, PackingMode, Preparation, RunSpec};
 use serde::{Deserialize, Serialize};
 
@@ -41,6 +46,9 @@ pub const INSERT_FRACTION: f64 = 0.32;
 /// Largest miss of the fill height `bed.height` accepted without pouring again, as a
 /// share of it.
 pub const FILL_TOLERANCE: f64 = 0.02;
+/// Height above the fill height to which the advancing front places before it is cut back
+/// to the fill height, in d_max.
+pub const FRONT_MARGIN: f64 = 3.0;
 /// Steps between two rest checks.
 const CHECK_EVERY: u64 = 1000;
 /// E_kin / E_pot that ends the preparation-friction phase when the spec's friction follows.
@@ -127,8 +135,9 @@ impl Bed {
 
 /// The cache key of a spec's bed: a hash of everything the settled bed depends on
 /// (container, sizes, seed, preparation, material, time step, damping, skin, solver version;
-/// a change to the preparation itself must bump [`SOLVER_VERSION`]). `packing_digest` is the
-/// SHA-256 of a given packing's text.
+/// a change to the preparation itself must bump [`super::SOLVER_VERSION`], or for the
+/// advancing front alone [`super::FRONT_SOLVER_VERSION`]). `packing_digest` is the SHA-256
+/// of a given packing's text.
 pub fn bed_key(spec: &RunSpec, packing_digest: Option<&str>) -> String {
     let raw = spec.raw();
     let key = serde_json::json!({
@@ -139,7 +148,7 @@ pub fn bed_key(spec: &RunSpec, packing_digest: Option<&str>) -> String {
         "time_step_factor": raw.solver.time_step_factor,
         "damping": raw.solver.damping,
         "skin": raw.solver.skin,
-        "solver": SOLVER_VERSION,
+        "solver": solver_version(spec),
     });
     sha256_hex(key.to_string().as_bytes())
 }
@@ -255,10 +264,14 @@ pub fn poured_grains(spec: &RunSpec, count: usize) -> Grains {
     grains
 }
 
-/// The grains of an advancing-front packing of the spec's box up to `height` (m; see
-/// [`super::front`]), sizes uniform in [d_min, d_max]; deterministic in `bed.seed`.
-pub fn front_grains(spec: &RunSpec, height: f64) -> Grains {
+/// The grains of an advancing-front packing of the spec's box whose mean column top (as
+/// [`surface_height`] measures it, columns of d_max) is `fill` (m; see [`super::front`]):
+/// placed to `fill` + [`FRONT_MARGIN`] d_max, then cut back to the longest prefix in
+/// placement order whose surface is at most `fill`. Sizes uniform in [d_min, d_max];
+/// deterministic in `bed.seed`.
+pub fn front_grains(spec: &RunSpec, fill: f64) -> Grains {
     let b = &spec.bed;
+    let height = fill + FRONT_MARGIN * b.d_max;
     let mut sizes = SplitMix64::salted(b.seed);
     let mut places = SplitMix64::salted(b.seed ^ 0x5EED_F0F0_0000_0001);
     let packing = advancing_front(
@@ -273,11 +286,47 @@ pub fn front_grains(spec: &RunSpec, height: f64) -> Grains {
         move || 0.5 * (b.d_min + (b.d_max - b.d_min) * sizes.next_f64()),
         move || places.next_f64(),
     );
+    let kept = prefix_under(&packing.pos, &packing.radius, b.d_max, fill);
     let mut grains = Grains::default();
-    for (&p, &r) in packing.pos.iter().zip(&packing.radius) {
+    for (&p, &r) in packing.pos.iter().zip(&packing.radius).take(kept) {
         grains.push(p, r, spec.material.density);
     }
     grains
+}
+
+/// The length of the longest prefix of the grains (centres `pos`, radii `radius`, m) whose
+/// mean column top, over columns of side `column` (m) as in [`surface_height`], is at most
+/// `fill` (m). One pass: the column tops and their sum grow grain by grain.
+fn prefix_under(pos: &[Vec3], radius: &[f64], column: f64, fill: f64) -> usize {
+    let mut tops: std::collections::HashMap<(i64, i64), f64> = std::collections::HashMap::new();
+    let mut sum = 0.0;
+    let mut kept = 0;
+    for (n, (p, r)) in pos.iter().zip(radius).enumerate() {
+        let top = p.z + r;
+        let e = tops
+            .entry(column_of(*p, (0.0, 0.0), column))
+            .or_insert(f64::NAN);
+        if e.is_nan() {
+            sum += top;
+            *e = top;
+        } else if top > *e {
+            sum += top - *e;
+            *e = top;
+        }
+        if sum / tops.len() as f64 <= fill {
+            kept = n + 1;
+        }
+    }
+    kept
+}
+
+/// The surface column of a point: its cell of side `column` (m) on a grid centred on
+/// `centre` (m).
+fn column_of(p: Vec3, centre: (f64, f64), column: f64) -> (i64, i64) {
+    (
+        ((p.x - centre.0) / column).floor() as i64,
+        ((p.y - centre.1) / column).floor() as i64,
+    )
 }
 
 /// The grains of a given packing, of the spec's material density.
@@ -343,8 +392,7 @@ pub fn surface_height(
     let mut tops: BTreeMap<(i64, i64), f64> = BTreeMap::new();
     for k in 0..grains.len() {
         let p = grains.pos[k];
-        let (dx, dy) = (p.x - centre.0, p.y - centre.1);
-        let key = ((dx / column).floor() as i64, (dy / column).floor() as i64);
+        let key = column_of(p, centre, column);
         if let Some(r) = radius {
             let (mx, my) = ((key.0 as f64 + 0.5) * column, (key.1 as f64 + 0.5) * column);
             if mx * mx + my * my > r * r {
@@ -441,7 +489,7 @@ pub enum Phase {
 /// What a preparation starts from.
 #[derive(Clone, Debug)]
 enum Source {
-    /// Poured (or placed by the front): the grain count, the height the front places to
+    /// Poured (or placed by the front): the grain count, the fill height the front is cut to
     /// (m; `None` for a pour), the pours so far and the preparation friction.
     Poured {
         count: usize,
@@ -1024,8 +1072,10 @@ mod tests {
             let bed = BedBuilder::new(&spec).build();
             let r = &bed.report;
             assert!(r.at_rest && r.preparation == "front", "{r:?}");
+            // the placement cut back to the fill height settles there: placed once
+            assert_eq!(r.pours, 1, "{lateral}: {r:?}");
             assert!(
-                (r.fill_height_m - 0.020).abs() < 0.06 * 0.020,
+                (r.fill_height_m - 0.020).abs() < FILL_TOLERANCE * 0.020,
                 "{lateral}: fill height {} m",
                 r.fill_height_m
             );
@@ -1035,6 +1085,39 @@ mod tests {
                 r.solid_fraction
             );
         }
+    }
+
+    /// The cut-back keeps the longest prefix whose mean column top is at most the fill: two
+    /// columns (of 1 m) whose tops grow grain by grain.
+    #[test]
+    fn the_front_is_cut_back_to_the_longest_prefix_under_the_fill() {
+        let at = |x: f64, top: f64| Vec3::new(x, 0.5, top - 0.1);
+        let pos = [
+            at(0.5, 1.0),
+            at(1.5, 1.0),
+            at(0.5, 2.0),
+            at(1.5, 3.0),
+            at(0.5, 2.5),
+        ];
+        let radius = [0.1; 5];
+        // mean tops after each grain: 1, 1, 1.5, 2.5, 2.75
+        assert_eq!(prefix_under(&pos, &radius, 1.0, 2.0), 3);
+        assert_eq!(prefix_under(&pos, &radius, 1.0, 2.6), 4);
+        assert_eq!(prefix_under(&pos, &radius, 1.0, 3.0), 5);
+        assert_eq!(prefix_under(&pos, &radius, 1.0, 0.5), 0);
+    }
+
+    /// Front beds carry the front's revision, every other bed the solver's own version, so
+    /// that revising the front leaves the cached results of poured beds valid.
+    #[test]
+    fn only_front_beds_carry_the_front_revision() {
+        let poured = crate::dem::testbed::small_spec();
+        let front = poured
+            .with_raw(|r| r.bed.preparation = "front".into())
+            .unwrap();
+        assert_eq!(solver_version(&poured), crate::dem::SOLVER_VERSION);
+        assert_eq!(solver_version(&front), crate::dem::FRONT_SOLVER_VERSION);
+        assert_ne!(bed_key(&poured, None), bed_key(&front, None));
     }
 
     /// Without side walls nothing but the floor can hold the grains up: a periodic bed at

@@ -127,12 +127,25 @@ impl Front {
     }
 
     /// Grain k's centre as seen from `near` (its nearest image with periodic sides), m.
+    /// The placement's innermost call: the minimum image by one shift of a period, exact
+    /// because placed centres lie in the box and `near` within a few radii of it (|d| < 1.5
+    /// periods).
     fn centre_near(&self, k: u32, near: Vec3) -> Vec3 {
         let c = self.pos[k as usize];
-        match &self.period {
-            Some(p) => near + p.separation(c, near),
-            None => c,
+        if !self.b.periodic {
+            return c;
         }
+        let image = |d: f64, len: f64| {
+            if d > 0.5 * len {
+                d - len
+            } else if d < -0.5 * len {
+                d + len
+            } else {
+                d
+            }
+        };
+        let d = c - near;
+        near + Vec3::new(image(d.x, self.b.len[0]), image(d.y, self.b.len[1]), d.z)
     }
 
     /// The grains whose centres may lie within `reach` of `p`, each once.

@@ -31,9 +31,25 @@ use crate::spec::{Damping, RunSpec};
 use contact::Laws;
 use contact::{beta_exact, beta_liggghts, restitution_of_beta, ContactLaw};
 
-/// Version of the solver's physics and protocol. Results and cached beds carry it; bump it
-/// whenever a change can alter a curve.
+/// Version of the solver's physics and protocol. Results and cached beds carry it (through
+/// [`solver_version`]); bump it whenever a change can alter every curve.
 pub const SOLVER_VERSION: &str = "demsweep-dem-6";
+
+/// [`SOLVER_VERSION`] with the revision of the advancing-front preparation: a change that
+/// alters only front beds bumps this one, so that the cached results of poured beds stay
+/// valid. Revision 2 (2026-12-18): the placement is cut back to the fill height instead of
+/// being placed a second time.
+pub const FRONT_SOLVER_VERSION: &str = "demsweep-dem-6+front-2";
+
+/// The version of the code a spec's curve depends on: [`FRONT_SOLVER_VERSION`] for beds of
+/// the advancing front, [`SOLVER_VERSION`] for every other. It names cached results and
+/// beds, and checkpoints are resumed only by the same one.
+pub fn solver_version(spec: &RunSpec) -> &'static str {
+    match spec.bed.preparation {
+        crate::spec::Preparation::Poured { front: true, .. } => FRONT_SOLVER_VERSION,
+        _ => SOLVER_VERSION,
+    }
+}
 
 /// Gravitational acceleration magnitude, m/s² (acting in −z).
 pub const GRAVITY: f64 = 9.81;

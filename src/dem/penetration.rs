@@ -15,7 +15,10 @@
 use super::bed::{surface_height, Bed, BedReport};
 use super::intruder::{Intruder, Section};
 use super::world::{IntruderLoad, World};
-use super::{effective_restitution, laws, time_step, GRAVITY, SOLVER_VERSION};
+use super::{
+    effective_restitution, laws, solver_version, time_step, FRONT_SOLVER_VERSION, GRAVITY,
+    SOLVER_VERSION,
+};
 use crate::curve::{Curve, CurveSample};
 use crate::spec::RunSpec;
 use serde::{Deserialize, Serialize};
@@ -114,7 +117,7 @@ pub struct Penetration {
 /// A checkpoint that cannot be resumed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CheckpointError {
-    #[error("not a demsweep checkpoint of solver {SOLVER_VERSION}")]
+    #[error("not a demsweep checkpoint of this solver version ({SOLVER_VERSION}, or {FRONT_SOLVER_VERSION} for front beds)")]
     Format,
     #[error("the checkpoint is of spec {found}, not of this spec ({expected})")]
     OtherSpec { expected: String, found: String },
@@ -154,7 +157,7 @@ impl Penetration {
             surface_z_m: surface_z,
             inertial_number,
             inertial_warning: inertial_number > QUASISTATIC_LIMIT,
-            solver_version: SOLVER_VERSION.to_string(),
+            solver_version: solver_version(spec).to_string(),
             spec_hash: spec.hash(),
             neighbor_rebuilds: 0,
             effective_restitution: effective_restitution(spec),
@@ -266,7 +269,7 @@ impl Penetration {
             .strip_prefix(CHECKPOINT_MAGIC.as_slice())
             .ok_or(CheckpointError::Format)?;
         let mut p: Penetration = bincode::deserialize(body).map_err(|_| CheckpointError::Format)?;
-        if p.metrics.solver_version != SOLVER_VERSION {
+        if p.metrics.solver_version != solver_version(spec) {
             return Err(CheckpointError::Format);
         }
         if p.spec_hash != spec.hash() {
