@@ -10,113 +10,12 @@
 #   studies/confinement.sh floor    the floor-distance job (jobs/confinement-floor.toml)
 #   studies/confinement.sh snapshot write the finished results to studies/confinement/results.sql
 #
-# The database is not in the repository, its finished results are: results.sql (the results
-# and curves tables as SQL text) is loaded into a new database before anything is submitted,
-# so that on a fresh clone every finished run is answered from the result cache (same spec
-# hash and solver version) and only the rest is simulated. `run` snapshots after every
-# finished run.
-#
-# DS=/path/to/demsweep uses another binary (default target/release/demsweep, built if
-# NO_BUILD is unset). Each run's bed is cached in $DEMSWEEP_BED_CACHE (default
-# studies/confinement/beds).
-set -euo pipefail
+# Server, results.sql, workers: studies/lib.sh. DS=/path/to/demsweep uses another binary.
 cd "$(dirname "$0")/.."
-DS=${DS:-target/release/demsweep}
-[ -n "${NO_BUILD:-}" ] || cargo build --release -q
 DIR=studies/confinement
-mkdir -p "$DIR" docs/confinement
-export DEMSWEEP_BED_CACHE=${DEMSWEEP_BED_CACHE:-$PWD/$DIR/beds}
-DB=$DIR/study.db
 PORT=${PORT:-18431}
-export DEMSWEEP_SERVER=http://127.0.0.1:$PORT
-
-start_server() {
-  [ -f "$DIR/submit.token" ] || "$DS" token create --db "$DB" --role submit > "$DIR/submit.token"
-  [ -f "$DIR/work.token" ] || "$DS" token create --db "$DB" --role work > "$DIR/work.token"
-  "$DS" serve --db "$DB" --listen 127.0.0.1:$PORT >> "$DIR/server.log" 2>&1 &
-  SERVER=$!
-  trap 'kill $(jobs -p) 2>/dev/null; wait' EXIT
-  for _ in $(seq 100); do
-    curl -sf "$DEMSWEEP_SERVER/healthz" > /dev/null && { import_results; return; }
-    sleep 0.1
-  done
-  echo "server did not start (see $DIR/server.log)" >&2; exit 1
-}
-
-# the finished results in and out of the database (python's sqlite3: no sqlite3 binary needed)
-RESULTS=$DIR/results.sql
-import_results() {
-  [ -s "$RESULTS" ] || return 0
-  python3 - "$DB" "$RESULTS" <<'PY'
-import sqlite3, sys
-con = sqlite3.connect(sys.argv[1], timeout=30)
-before = con.execute("SELECT count(*) FROM results").fetchone()[0]
-con.executescript(open(sys.argv[2]).read())
-after = con.execute("SELECT count(*) FROM results").fetchone()[0]
-print(f"results.sql: {after - before} results loaded ({after} in the database)")
-PY
-}
-snapshot() {
-  python3 - "$DB" "$RESULTS" <<'PY'
-import sqlite3, sys
-con = sqlite3.connect(sys.argv[1], timeout=30)
-lines = ["BEGIN;"]
-for table in ("results", "curves"):
-    cols = [r[1] for r in con.execute(f"PRAGMA table_info({table})")]
-    for row in con.execute(f"SELECT {', '.join(cols)} FROM {table} ORDER BY 1"):
-        vals = ", ".join("NULL" if v is None else str(v) if isinstance(v, (int, float))
-                         else "'" + str(v).replace("'", "''") + "'" for v in row)
-        lines.append(f"INSERT OR IGNORE INTO {table} ({', '.join(cols)}) VALUES ({vals});")
-lines.append("COMMIT;")
-open(sys.argv[2], "w").write("\n".join(lines) + "\n")
-# the run specs of the results, for readers of results.sql without a database
-import json, os
-# run_specs since migration 0005 (one row per spec), runs.spec_json before it
-table = "run_specs" if con.execute(
-    "SELECT 1 FROM sqlite_master WHERE name = 'run_specs'").fetchone() else "runs"
-specs = {h: json.loads(t) for h, t in con.execute(
-    f"SELECT DISTINCT r.spec_hash, r.spec_json FROM {table} r JOIN results s ON s.spec_hash = r.spec_hash")}
-json.dump(specs, open(os.path.join(os.path.dirname(sys.argv[2]), "specs.json"), "w"), indent=1, sort_keys=True)
-n = con.execute("SELECT count(*) FROM results").fetchone()[0]
-print(f"{sys.argv[2]}: {n} results")
-PY
-}
-
-# submit JOB NAME GRID-EDIT: the job file with its grid narrowed (python edit of the TOML
-# text), once; the sweep id is kept in $DIR/NAME.id
-submit() {
-  local job=$1 name=$2 seeds=$3 widths=$4
-  [ -f "$DIR/$name.id" ] && return
-  python3 - "$job" "$name" "$seeds" "$widths" > "$DIR/$name.toml" <<'PY'
-import re, sys
-job, name, seeds, widths = sys.argv[1:]
-s = open(job).read()
-s = re.sub(r'^name = ".*"', f'name = "{name}"', s, flags=re.M)
-s = re.sub(r'^"bed.seed" = \[.*\]', f'"bed.seed" = [{seeds}]', s, flags=re.M)
-if widths:
-    s = re.sub(r'^"bed.width\+bed.length" = \[.*\]', f'"bed.width+bed.length" = [{widths}]', s, flags=re.M)
-print(s)
-PY
-  DEMSWEEP_TOKEN=$(cat "$DIR/submit.token") "$DS" submit "$DIR/$name.toml" | tail -1 > "$DIR/$name.id"
-  echo "submitted $name as sweep $(cat "$DIR/$name.id")"
-}
-
-# work NAME: WORKERS (default 2) one-thread workers at nice 10 until the server stops; the
-# finished results are snapshotted whenever their number grows
-work() {
-  for w in $(seq "${WORKERS:-2}"); do
-    nice -n 10 "$DS" worker --token "$(cat "$DIR/work.token")" --threads 1 --name "$1-$w" >> "$DIR/worker-$w.log" 2>&1 &
-    # with autogroup scheduling, nice counts only inside a session: lower the session's too,
-    # so that a build or a benchmark beside the study takes the cores first
-    echo 10 > "/proc/$!/autogroup" 2>/dev/null || true
-  done
-  local seen=-1
-  while kill -0 $SERVER 2>/dev/null; do
-    n=$(python3 -c "import sqlite3,sys; print(sqlite3.connect(sys.argv[1], timeout=30).execute('SELECT count(*) FROM results').fetchone()[0])" "$DB")
-    if [ "$n" != "$seen" ]; then snapshot; seen=$n; fi
-    sleep 60
-  done
-}
+source studies/lib.sh
+mkdir -p docs/confinement
 
 case "${1:-run}" in
   run)
@@ -129,25 +28,14 @@ case "${1:-run}" in
     ;;
   floor)
     start_server
-    submit jobs/confinement-floor.toml confinement-floor "1, 2, 3" ""
+    submit jobs/confinement-floor.toml confinement-floor "1, 2, 3"
     work floor
     ;;
   snapshot)
     snapshot
     ;;
   report)
-    # a database of its own, loaded from results.sql: the tables read the finished results
-    # without touching a running study (whose workers would lease the report's open runs)
-    DB=$(mktemp -d)/report.db
-    PORT=$((PORT + 1)); export DEMSWEEP_SERVER=http://127.0.0.1:$PORT
-    rm -f "$DIR/submit.token.report" "$DIR/work.token.report"
-    "$DS" token create --db "$DB" --role submit > "$DIR/submit.token.report"
-    "$DS" serve --db "$DB" --listen 127.0.0.1:$PORT >> "$DIR/server-report.log" 2>&1 &
-    SERVER=$!
-    trap 'kill $(jobs -p) 2>/dev/null; wait' EXIT
-    for _ in $(seq 100); do curl -sf "$DEMSWEEP_SERVER/healthz" > /dev/null && break; sleep 0.1; done
-    import_results
-    export DEMSWEEP_TOKEN=$(cat "$DIR/submit.token.report")
+    start_report_server
     # every finished run of the whole job: the job submitted whole is answered from the
     # result cache, its other runs stay queued (no worker serves this server)
     id=$("$DS" submit jobs/confinement.toml | tail -1)

@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# The precision study (README "Replicates to a target error bar"): the friction sweep of
+# jobs/precision.toml, k within ±5% at 95% with 3–12 seeds a point, against a fixed 3 and a
+# fixed 12 seeds on the same runs. A server on an SQLite file in studies/precision/, two
+# one-thread workers.
+#
+#   studies/precision.sh run       run jobs/precision-fixed12.toml (48 runs, seeds 1–12 at four
+#                                  friction values); stops with Ctrl-C or kill, and a later
+#                                  `run` goes on where it stopped
+#   studies/precision.sh report    submit jobs/precision.toml to a report server loaded from
+#                                  results.sql: the adaptive sweep is answered from the result
+#                                  cache run for run (its seeds are fixed12's), and its
+#                                  decisions (which point gets another seed) are the server's
+#                                  own. Writes docs/precision/: the adaptive sweep's status,
+#                                  its K(mu) table and report, and the fixed-12 table
+#   studies/precision.sh snapshot  write the finished results to studies/precision/results.sql
+#
+# The fixed-3 comparison is the adaptive sweep's first round (seeds 1–3 at every point).
+# Server, results.sql, workers: studies/lib.sh. DS=/path/to/demsweep uses another binary.
+cd "$(dirname "$0")/.."
+DIR=studies/precision
+PORT=${PORT:-18433}
+source studies/lib.sh
+OUT=docs/precision
+
+case "${1:-run}" in
+  run)
+    start_server
+    submit jobs/precision-fixed12.toml precision-fixed12 ""
+    work precision
+    ;;
+  snapshot)
+    snapshot
+    ;;
+  report)
+    start_report_server
+    mkdir -p "$OUT"
+    fixed=$("$DS" submit jobs/precision-fixed12.toml | tail -1)
+    adaptive=$("$DS" submit jobs/precision.toml | tail -1)
+    # the adaptive sweep's decisions run as each cached answer lands: wait until it is done
+    # (every point met or at max) or its open runs are ones the cache cannot answer
+    for _ in $(seq 60); do
+      state=$(curl -sf -H "Authorization: Bearer $DEMSWEEP_TOKEN" "$DEMSWEEP_SERVER/api/v1/sweeps/$adaptive" \
+        | python3 -c "import json,sys; print(json.load(sys.stdin)['state'])")
+      [ "$state" = done ] && break
+      sleep 1
+    done
+    "$DS" status "$adaptive" > "$OUT/status-adaptive.txt" || true
+    "$DS" status "$fixed" > "$OUT/status-fixed12.txt" || true
+    "$DS" table k-mu --sweep "$adaptive" --format md > "$OUT/kmu-adaptive.md"
+    "$DS" table k-mu --sweep "$fixed" --format md > "$OUT/kmu-fixed12.md"
+    "$DS" report --sweep "$adaptive" --out "$OUT/report-adaptive"
+    echo "$OUT/: $(ls "$OUT" | tr '\n' ' ')"
+    ;;
+  *) echo "usage: $0 run|report|snapshot" >&2; exit 2;;
+esac
