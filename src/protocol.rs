@@ -38,8 +38,12 @@ pub struct ErrorBody {
 pub struct Health {
     /// Always "ok" (the database answered).
     pub status: String,
-    /// Results are cached per (spec hash, solver version).
+    /// Results are cached per (spec hash, solver version); this is the version of every
+    /// bed but the advancing front's.
     pub solver_version: String,
+    /// The solver version of runs on advancing-front beds (`bed.preparation = "front"`): the
+    /// solver's with the front's revision.
+    pub front_solver_version: String,
 }
 
 // ------------------------------------------------------------------------ sweeps

@@ -274,12 +274,12 @@ fn place(spec: &RunSpec) -> Result<()> {
         .iter()
         .map(|r| 4.0 / 3.0 * std::f64::consts::PI * r.powi(3))
         .sum();
-    let top = (0..n)
-        .map(|i| g.pos[i].z + g.radius[i])
-        .fold(0.0f64, f64::max);
+    // the fill height as a settled bed reports it: the mean column top
+    let top = demsweep::dem::bed::surface_height(&g, (0.0, 0.0), None, b.d_max);
     println!(
-        "placement: box {} x {} m, fill to {} m, {} sides: grains={n} placement_s={wall:.2} \
-         grains_per_s={:.0} solid_fraction={:.4} (over the placed height {top:.4} m) \
+        "placement: box {} x {} m, fill to {} m, {} sides: grains={n} (kept after the cut-back) \
+         placement_s={wall:.2} (the margin above the fill included) grains_per_s={:.0} \
+         solid_fraction={:.4} (over the fill height, the mean column top {top:.4} m) \
          memory_estimate_gb={:.2}",
         b.width,
         b.length,

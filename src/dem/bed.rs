@@ -139,6 +139,11 @@ impl Bed {
 /// advancing front alone [`super::FRONT_SOLVER_VERSION`]). `packing_digest` is the SHA-256
 /// of a given packing's text.
 pub fn bed_key(spec: &RunSpec, packing_digest: Option<&str>) -> String {
+    bed_key_of_version(spec, packing_digest, solver_version(spec))
+}
+
+/// [`bed_key`] for a given solver version.
+fn bed_key_of_version(spec: &RunSpec, packing_digest: Option<&str>, solver: &str) -> String {
     let raw = spec.raw();
     let key = serde_json::json!({
         "bed": raw.bed,
@@ -148,7 +153,7 @@ pub fn bed_key(spec: &RunSpec, packing_digest: Option<&str>) -> String {
         "time_step_factor": raw.solver.time_step_factor,
         "damping": raw.solver.damping,
         "skin": raw.solver.skin,
-        "solver": solver_version(spec),
+        "solver": solver,
     });
     sha256_hex(key.to_string().as_bytes())
 }
@@ -1057,9 +1062,9 @@ mod tests {
         assert!(Bed::read_from(b"junk".as_slice()).is_none());
     }
 
-    /// The advancing front fills the box to the fill height (placed again, higher, when the
-    /// settled bed misses it by 2%), settles to rest, and reaches a poured bed's density
-    /// (between walls and with periodic sides).
+    /// The advancing front, cut back to the fill height, settles there at the first
+    /// placement (within the 2% that would make it place again), comes to rest, and reaches
+    /// a poured bed's density (between walls and with periodic sides).
     #[test]
     fn front_placed_beds_settle_at_the_fill_height() {
         for lateral in ["walls", "periodic"] {
@@ -1115,9 +1120,23 @@ mod tests {
         let front = poured
             .with_raw(|r| r.bed.preparation = "front".into())
             .unwrap();
-        assert_eq!(solver_version(&poured), crate::dem::SOLVER_VERSION);
-        assert_eq!(solver_version(&front), crate::dem::FRONT_SOLVER_VERSION);
-        assert_ne!(bed_key(&poured, None), bed_key(&front, None));
+        use crate::dem::{FRONT_SOLVER_VERSION, SOLVER_VERSION};
+        assert_eq!(solver_version(&poured), SOLVER_VERSION);
+        assert_eq!(solver_version(&front), FRONT_SOLVER_VERSION);
+        // a poured bed's key is what it was before the front had a revision of its own; a
+        // front bed's is not
+        assert_eq!(
+            bed_key(&poured, None),
+            bed_key_of_version(&poured, None, SOLVER_VERSION)
+        );
+        assert_ne!(
+            bed_key(&front, None),
+            bed_key_of_version(&front, None, SOLVER_VERSION)
+        );
+        assert_eq!(
+            bed_key(&front, None),
+            bed_key_of_version(&front, None, FRONT_SOLVER_VERSION)
+        );
     }
 
     /// Without side walls nothing but the floor can hold the grains up: a periodic bed at

@@ -18,8 +18,10 @@
 //!
 //! The front starts from a floor layer: grains dropped at random on the floor without
 //! overlap (each touching the floor alone) up to an areal coverage of 0.3. Placement stops
-//! when the lowest pocket's grain would top the fill height. With periodic sides the objects
-//! are seen across the seams (minimum image) and there are no side walls.
+//! when the lowest pocket's grain would top the box's ceiling (`FrontBox::height`; a bed
+//! places past its fill height and cuts the packing back to it, `bed::front_grains`). With
+//! periodic sides the objects are seen across the seams (minimum image) and there are no
+//! side walls.
 //!
 //! The packing is geometric (no forces): the caller settles it briefly under gravity.
 
@@ -37,7 +39,7 @@ pub struct FrontBox {
     pub len: [f64; 2],
     /// Whether x and y wrap (no side walls).
     pub periodic: bool,
-    /// Fill height: no grain's top above it, m.
+    /// Ceiling of the placement: no grain's top above it, m.
     pub height: f64,
 }
 
