@@ -6,10 +6,14 @@ study database):
 - k_win: the least-squares slope of F* = F_bottom / (rho g S R~) against x = h / R~ over a
   fixed window, x in [1.0, 2.5] (h = 10-25 mm at R~ = 10 mm): the second slope without a
   fitted breakpoint, which on these beds sits on its search bound in most runs;
-- F_deep: the mean F_bottom over h = 20-25 mm, N.
+- F_deep: the mean F_bottom over h = 20-25 mm, N;
+- the mean F_bottom in each 5 mm band of depth, h = 0-5, ..., 20-25 mm, N.
 
-Both read the same curves the two-segment fit reads; they scatter less per seed because no
-breakpoint moves. Writes docs/confinement/window.{md,csv}.
+They read the same curves the two-segment fit reads; they scatter less per seed because no
+breakpoint moves. Against the wide-box reference (every run at H = 60 mm with W/R~ >= 10,
+both sides) each point gets its mean's departure and Welch's t for F_deep and k_win, and
+its departure in every band. Writes docs/confinement/window.{md,csv} and
+docs/confinement/reference.md.
 
 usage: studies/confinement_window.py [results.sql | study.db]
 """
@@ -24,6 +28,8 @@ import sys
 G = 9.81
 X_LO, X_HI = 1.0, 2.5  # window in h / R~
 DEEP = (0.020, 0.025)  # m
+BANDS = [(0.005 * i, 0.005 * (i + 1)) for i in range(5)]  # m
+REF_WIDTH = 0.10  # m: W/R~ >= 10 is the wide-box reference
 
 
 def load(path):
@@ -73,6 +79,7 @@ def main():
         my = sum(y for _, y in win) / n
         k_win = sum((x - mx) * (y - my) for x, y in win) / sum((x - mx) ** 2 for x, _ in win)
         deep = [fb for h, fb in pts if DEEP[0] <= h <= DEEP[1]]
+        bands = [statistics.mean([fb for h, fb in pts if lo <= h < hi]) for lo, hi in BANDS]
         rows.append(
             {
                 "width_m": bed["width"],
@@ -85,6 +92,7 @@ def main():
                 "at_bound": f.get("breakpoint_at_bound"),
                 "k_win": k_win,
                 "f_deep_n": sum(deep) / len(deep),
+                "bands": bands,
             }
         )
     rows.sort(key=lambda r: (r["height_m"], r["lateral"], r["width_m"], r["seed"]))
@@ -96,9 +104,10 @@ def main():
         w.writerow(
             ["width_m", "lateral", "height_m", "seed", "grains", "k (fit, 1)", "h0_over_r (1)",
              "breakpoint_at_bound", "k_win (x 1.0-2.5, 1)", "f_deep_n (h 20-25 mm, N)"]
+            + [f"f_bottom_n (h {lo * 1e3:.0f}-{hi * 1e3:.0f} mm, N)" for lo, hi in BANDS]
         )
         for r in rows:
-            w.writerow([r[c] for c in cols])
+            w.writerow([r[c] for c in cols] + r["bands"])
     # per point: n, mean, s.d.
     groups = {}
     for r in rows:
@@ -121,6 +130,81 @@ def main():
         )
     open(os.path.join(out, "window.md"), "w").write("\n".join(lines) + "\n")
     print("\n".join(lines))
+    reference(rows, groups, out)
+
+
+def welch(a, b):
+    """Welch's test of the mean of a against the mean of b: (t, degrees of freedom, two-sided
+    p), or None with fewer than 2 in either."""
+    if len(a) < 2 or len(b) < 2:
+        return None
+    va, vb = statistics.variance(a) / len(a), statistics.variance(b) / len(b)
+    t = (statistics.mean(a) - statistics.mean(b)) / math.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va * va / (len(a) - 1) + vb * vb / (len(b) - 1))
+    return t, df, two_sided_p(t, df)
+
+
+def two_sided_p(t, df, steps=4000):
+    """P(|T| > |t|) for Student's t with df degrees of freedom (Simpson's rule on the density
+    from 0 to |t|)."""
+    c = math.exp(math.lgamma((df + 1) / 2) - math.lgamma(df / 2)) / math.sqrt(df * math.pi)
+    pdf = lambda x: c * (1 + x * x / df) ** (-(df + 1) / 2)
+    x1, h = abs(t), abs(t) / steps
+    if x1 == 0:
+        return 1.0
+    area = pdf(0) + pdf(x1) + sum((4 if i % 2 else 2) * pdf(i * h) for i in range(1, steps))
+    return max(0.0, 1 - 2 * area * h / 3)
+
+
+def reference(rows, groups, out):
+    """docs/confinement/reference.md: the wide-box reference and every point against it."""
+    ref = [r for r in rows if abs(r["height_m"] - 0.060) < 1e-9 and r["width_m"] >= REF_WIDTH - 1e-9]
+    if len(ref) < 2:
+        return
+    lines = []
+    for name, key in (("F_deep (N)", "f_deep_n"), ("k_win", "k_win")):
+        v = [r[key] for r in ref]
+        m, sd = statistics.mean(v), statistics.stdev(v)
+        lines.append(
+            f"- {name}: mean {m:.4g}, s.d. {100 * sd / m:.1f}%, standard error "
+            f"{100 * sd / m / math.sqrt(len(v)):.1f}% ({len(v)} runs)"
+        )
+    ref_bands = [statistics.mean(r["bands"][i] for r in ref) for i in range(len(BANDS))]
+    lines += [
+        "",
+        "| H (mm) | sides | W/R̃ | n | F_deep vs reference | Welch t (df), p | k_win vs reference | Welch t (df), p | "
+        + " | ".join(f"F_bottom h {lo * 1e3:.0f}–{hi * 1e3:.0f} mm" for lo, hi in BANDS)
+        + " |",
+        "|---|---|---|---|---|---|---|---|" + "---|" * len(BANDS),
+    ]
+
+    def rel(vals, against):
+        return f"{100 * (statistics.mean(vals) / against - 1):+.0f}%"
+
+    ref_f = [r["f_deep_n"] for r in ref]
+    ref_k = [r["k_win"] for r in ref]
+    for (h, lat, wid), g in sorted(groups.items()):
+        f, k = [r["f_deep_n"] for r in g], [r["k_win"] for r in g]
+        tf, tk = welch(f, ref_f), welch(k, ref_k)
+        show = lambda w: "—" if w is None else f"{w[0]:+.1f} ({w[1]:.1f}), {w[2]:.2g}"
+        bands = [rel([r["bands"][i] for r in g], ref_bands[i]) for i in range(len(BANDS))]
+        lines.append(
+            f"| {h * 1e3:.0f} | {lat} | {wid / 0.010:.0f} | {len(g)} | "
+            f"{rel(f, statistics.mean(ref_f))} | {show(tf)} | {rel(k, statistics.mean(ref_k))} | {show(tk)} | "
+            + " | ".join(bands)
+            + " |"
+        )
+    text = (
+        "# The wide-box reference and every point against it\n\n"
+        "Written by `studies/confinement_window.py` from studies/confinement/results.sql. The "
+        "reference is every run at H = 60 mm with W/R̃ ≥ 10, walls and periodic sides together "
+        "(points at W/R̃ ≥ 10 are compared with a reference that contains them). t is Welch's t "
+        "of the point's mean against the reference's, df its Welch–Satterthwaite degrees of "
+        "freedom and p the two-sided probability of a |t| as large if the point's mean were the "
+        "reference's: with 2 or 3 seeds the degrees of freedom are few, and a large t can still "
+        "be chance.\n\n" + "\n".join(lines) + "\n"
+    )
+    open(os.path.join(out, "reference.md"), "w").write(text)
 
 
 if __name__ == "__main__":
