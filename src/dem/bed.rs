@@ -303,20 +303,22 @@ pub fn front_grains(spec: &RunSpec, fill: f64) -> Grains {
 /// mean column top, over columns of side `column` (m) as in [`surface_height`], is at most
 /// `fill` (m). One pass: the column tops and their sum grow grain by grain.
 fn prefix_under(pos: &[Vec3], radius: &[f64], column: f64, fill: f64) -> usize {
-    let mut tops: std::collections::HashMap<(i64, i64), f64> = std::collections::HashMap::new();
+    use std::collections::hash_map::{Entry, HashMap};
+    let mut tops: HashMap<(i64, i64), f64> = HashMap::new();
     let mut sum = 0.0;
     let mut kept = 0;
     for (n, (p, r)) in pos.iter().zip(radius).enumerate() {
         let top = p.z + r;
-        let e = tops
-            .entry(column_of(*p, (0.0, 0.0), column))
-            .or_insert(f64::NAN);
-        if e.is_nan() {
-            sum += top;
-            *e = top;
-        } else if top > *e {
-            sum += top - *e;
-            *e = top;
+        match tops.entry(column_of(*p, (0.0, 0.0), column)) {
+            Entry::Vacant(e) => {
+                sum += top;
+                e.insert(top);
+            }
+            Entry::Occupied(mut e) if top > *e.get() => {
+                sum += top - e.get();
+                e.insert(top);
+            }
+            Entry::Occupied(_) => {}
         }
         if sum / tops.len() as f64 <= fill {
             kept = n + 1;

@@ -134,9 +134,9 @@ impl Front {
     /// periods).
     fn centre_near(&self, k: u32, near: Vec3) -> Vec3 {
         let c = self.pos[k as usize];
-        if !self.b.periodic {
+        let Some(period) = &self.period else {
             return c;
-        }
+        };
         let image = |d: f64, len: f64| {
             if d > 0.5 * len {
                 d - len
@@ -147,7 +147,7 @@ impl Front {
             }
         };
         let d = c - near;
-        near + Vec3::new(image(d.x, self.b.len[0]), image(d.y, self.b.len[1]), d.z)
+        near + Vec3::new(image(d.x, period.len[0]), image(d.y, period.len[1]), d.z)
     }
 
     /// The grains whose centres may lie within `reach` of `p`, each once.
