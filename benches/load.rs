@@ -229,6 +229,11 @@ fn main() {
                                 worker: format!("load-{c}"),
                                 slots: 1,
                                 threads: 1,
+                                // as a worker claims: the version filter is on the path
+                                solver_versions: Some(vec![
+                                    demsweep::dem::SOLVER_VERSION.into(),
+                                    demsweep::dem::FRONT_SOLVER_VERSION.into(),
+                                ]),
                             };
                             let Some(Some(lease)) = timed(&tally, "claim", api.claim(&req)).await
                             else {

@@ -526,6 +526,12 @@ pub struct ClaimRequest {
     #[serde(default = "one", deserialize_with = "integral::int")]
     #[schema(minimum = 1, maximum = 1024, default = 1)]
     pub threads: i64,
+    /// The solver versions the worker runs (`GET /healthz` names the server's): only runs
+    /// queued for one of them are leased, so a worker of another build never files results
+    /// under a version it did not run. 1–8 versions of 1–64 characters; absent: any run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(min_items = 1, max_items = 8)]
+    pub solver_versions: Option<Vec<String>>,
 }
 
 fn one() -> i64 {

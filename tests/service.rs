@@ -1059,7 +1059,29 @@ fn impossible_progress_and_names_are_refused_and_leases_stay_out_of_the_log() {
         &json!({ "worker": "a", "threads": 0 }),
     );
     assert_eq!((code, v["field"].clone()), (422, json!("threads")), "{v}");
-    let (code, lease) = srv.post("/api/v1/leases", &srv.work, &json!({ "worker": "a" }));
+    // A worker of another build claims only runs queued for its own solver version.
+    let (code, v) = srv.post(
+        "/api/v1/leases",
+        &srv.work,
+        &json!({ "worker": "a", "solver_versions": [] }),
+    );
+    assert_eq!(
+        (code, v["field"].clone()),
+        (422, json!("solver_versions")),
+        "{v}"
+    );
+    let (code, _) = srv.post(
+        "/api/v1/leases",
+        &srv.work,
+        &json!({ "worker": "old", "solver_versions": ["demsweep-dem-0"] }),
+    );
+    assert_eq!(code, 204, "no run is queued for another solver");
+    let health = srv.get("/healthz");
+    let (code, lease) = srv.post(
+        "/api/v1/leases",
+        &srv.work,
+        &json!({ "worker": "a", "solver_versions": [health["solver_version"]] }),
+    );
     assert_eq!(code, 200, "{lease}");
     let token = lease["lease"].as_str().unwrap().to_string();
     let beat = |body: Value| {
@@ -1125,6 +1147,28 @@ fn impossible_progress_and_names_are_refused_and_leases_stay_out_of_the_log() {
         (code, v["field"].clone()),
         (422, json!("record.solid_fraction")),
         "{v}"
+    );
+    // A result computed by another solver would be cached under the run's version.
+    let run = srv.get(&format!("/api/v1/runs/{}", lease["run_id"]));
+    let mut other = record.clone();
+    other["spec_hash"] = run["spec_hash"].clone();
+    other["solver_version"] = json!("demsweep-dem-0");
+    let (code, v) = srv.post(
+        &format!("/api/v1/leases/{token}/complete"),
+        &srv.work,
+        &json!({ "curve_csv": format!("{header}{whole}"), "record": other }),
+    );
+    assert_eq!(
+        (code, v["field"].clone()),
+        (422, json!("record.solver_version")),
+        "{v}"
+    );
+    assert!(
+        v["error"]
+            .as_str()
+            .unwrap()
+            .contains(run["solver_version"].as_str().unwrap()),
+        "the error names the run's version: {v}"
     );
     let run = srv.get(&format!("/api/v1/runs/{}", lease["run_id"]));
     assert_eq!(run["state"], "leased", "nothing was stored: {run}");

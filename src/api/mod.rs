@@ -1149,6 +1149,8 @@ async fn list_workers(State(st): State<AppState>) -> ApiResult<Json<WorkerList>>
 
 /// Longest worker name, characters (names are logged and listed).
 const MAX_WORKER_NAME: usize = 128;
+/// Most solver versions a worker may name in a claim.
+const MAX_SOLVER_VERSIONS: usize = 8;
 
 /// Lease the oldest queued run (204 when there is none). Expired leases are reaped first:
 /// each counts as a failed attempt.
@@ -1174,11 +1176,27 @@ async fn claim(State(st): State<AppState>, body: Body) -> ApiResult<Response> {
     if !(1..=1024).contains(&b.threads) {
         return Err(bad("threads", "must lie in 1..=1024"));
     }
+    if let Some(v) = &b.solver_versions {
+        if v.is_empty() || v.len() > MAX_SOLVER_VERSIONS {
+            return Err(bad(
+                "solver_versions",
+                format!("1 to {MAX_SOLVER_VERSIONS} versions when given"),
+            ));
+        }
+        if v.iter().any(|s| s.is_empty() || s.chars().count() > 64) {
+            return Err(bad("solver_versions", "each version 1 to 64 characters"));
+        }
+    }
     let t0 = Instant::now();
     let worker_id = st.store.touch_worker(&b.worker, b.slots, b.threads).await?;
     let claimed = st
         .store
-        .claim(worker_id, st.cfg.lease_ms, st.cfg.max_attempts)
+        .claim(
+            worker_id,
+            b.solver_versions.as_deref(),
+            st.cfg.lease_ms,
+            st.cfg.max_attempts,
+        )
         .await?;
     st.metrics.claim_seconds.observe(t0.elapsed().as_secs_f64());
     for run_id in claimed.failed_for_good {
@@ -1355,7 +1373,7 @@ async fn complete(
 ) -> ApiResult<Json<CompleteReply>> {
     let bytes = read_body(body, st.cfg.max_body_bytes).await?;
     // A stale lease is refused whatever it sends, before any time goes into the fit.
-    let (run_id, spec_json) = st.store.lease_run(&lease).await?;
+    let (run_id, spec_json, solver_version) = st.store.lease_run(&lease).await?;
     let b: CompleteRequest = parse_json(&bytes)?;
     let curve = Curve::from_csv(&b.curve_csv).map_err(|e| bad("curve_csv", e.to_string()))?;
     let spec = RunSpec::from_json(&spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
@@ -1377,6 +1395,17 @@ async fn complete(
         return Err(bad(
             "record.spec_hash",
             format!("is not the hash of run {run_id}'s spec"),
+        ));
+    }
+    // results are cached per (spec hash, solver version): one of another solver would be
+    // filed, and answer later runs, under a version it was not computed with
+    if b.record.metrics.solver_version != solver_version {
+        return Err(bad(
+            "record.solver_version",
+            format!(
+                "is {}, but run {run_id} was queued for solver {solver_version}",
+                b.record.metrics.solver_version
+            ),
         ));
     }
     let phi = b.record.metrics.solid_fraction;

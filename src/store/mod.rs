@@ -816,16 +816,27 @@ impl Store {
     /// costs the same at 100 and at 50,000 queued runs. A queued run always belongs to an
     /// active sweep: cancel, release, fail and expiry cancel the runs of a cancelled one.
     /// Also returns the runs that the expiry failed for good (their sweeps decide again).
-    pub async fn claim(&self, worker_id: i64, lease_ms: i64, max_attempts: i64) -> Result<Claimed> {
+    ///
+    /// With `solver_versions`, only a run queued for one of them is claimed (a worker of
+    /// another build leaves the rest to workers that run their version).
+    pub async fn claim(
+        &self,
+        worker_id: i64,
+        solver_versions: Option<&[String]>,
+        lease_ms: i64,
+        max_attempts: i64,
+    ) -> Result<Claimed> {
         let now = now_ms();
         let token = random_hex(16)?;
         let expires = now + lease_ms;
+        let versions = solver_versions.map(serde_json::to_string).transpose()?;
         let mut tx = self.pool.begin().await?;
         let failed_for_good = Self::reap_expired(&mut tx, now, max_attempts).await?;
         let row = sqlx::query(
             "UPDATE runs SET state = 'leased', lease_token = ?1, lease_expires = ?2, \
              worker_id = ?3, attempts = attempts + 1, updated_at = ?4 \
              WHERE id = (SELECT id FROM runs INDEXED BY runs_queued WHERE state = 'queued' \
+                         AND (?5 IS NULL OR solver_version IN (SELECT value FROM json_each(?5))) \
                          ORDER BY id LIMIT 1) \
              RETURNING id, sweep_id, \
              (SELECT spec_json FROM run_specs WHERE spec_hash = runs.spec_hash), attempts",
@@ -834,6 +845,7 @@ impl Store {
         .bind(expires)
         .bind(worker_id)
         .bind(now)
+        .bind(versions)
         .fetch_optional(&mut *tx)
         .await?;
         let Some(row) = row else {
@@ -873,17 +885,18 @@ impl Store {
         })
     }
 
-    /// The run and its spec under a current lease.
-    pub async fn lease_run(&self, lease: &str) -> Result<(i64, String)> {
+    /// The run, its spec and the solver version it was queued for, under a current lease.
+    pub async fn lease_run(&self, lease: &str) -> Result<(i64, String, String)> {
         let row = sqlx::query(
-            "SELECT r.id, sp.spec_json FROM runs r JOIN run_specs sp ON sp.spec_hash = r.spec_hash \
+            "SELECT r.id, sp.spec_json, r.solver_version FROM runs r \
+             JOIN run_specs sp ON sp.spec_hash = r.spec_hash \
              WHERE r.lease_token = ? AND r.state = 'leased'",
         )
         .bind(lease)
         .fetch_optional(&self.pool)
         .await?
         .ok_or(StoreError::LeaseNotCurrent)?;
-        Ok((row.try_get(0)?, row.try_get(1)?))
+        Ok((row.try_get(0)?, row.try_get(1)?, row.try_get(2)?))
     }
 
     /// Records progress and extends the lease; tells the worker to stop when the sweep was
@@ -950,7 +963,7 @@ impl Store {
     /// [`Store::append_checkpoint_chunk`], and [`Store::finish_checkpoint`] makes it the run's
     /// checkpoint. Returns the upload's id.
     pub async fn begin_checkpoint(&self, lease: &str) -> Result<i64> {
-        let (run_id, _) = self.lease_run(lease).await?;
+        let (run_id, ..) = self.lease_run(lease).await?;
         Ok(sqlx::query(
             "INSERT INTO checkpoint_uploads (run_id, created_at) VALUES (?, ?) RETURNING id",
         )
@@ -1019,7 +1032,7 @@ impl Store {
 
     /// Where the checkpoint of the run under a current lease is, if one was uploaded.
     pub async fn checkpoint_of(&self, lease: &str) -> Result<Option<StoredCheckpoint>> {
-        let (run_id, _) = self.lease_run(lease).await?;
+        let (run_id, ..) = self.lease_run(lease).await?;
         let Some(row) = sqlx::query(
             "SELECT c.upload_id, (SELECT count(*) FROM checkpoint_chunks k \
              WHERE k.upload_id = c.upload_id), CASE WHEN c.upload_id IS NULL THEN c.data END \

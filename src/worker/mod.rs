@@ -94,6 +94,7 @@ pub async fn run_worker(cfg: WorkerConfig) -> Result<(), WorkerError> {
         });
     }
     tracing::info!(name = %shared.cfg.name, server = %shared.cfg.server, threads = shared.cfg.threads, slots = shared.cfg.slots, "worker started");
+    warn_on_other_solver(&shared.client).await;
     let mut tasks = Vec::new();
     for slot in 0..shared.cfg.slots.max(1) {
         let s = shared.clone();
@@ -104,6 +105,26 @@ pub async fn run_worker(cfg: WorkerConfig) -> Result<(), WorkerError> {
     }
     tracing::info!("worker stopped");
     Ok(())
+}
+
+/// A server of another build queues its runs for its own solver version, which this worker
+/// does not claim (`ClaimRequest::solver_versions`): say so at start, or the worker would
+/// only look idle.
+async fn warn_on_other_solver(client: &ApiClient) {
+    match client.health().await {
+        Ok(h)
+            if h.solver_version != crate::dem::SOLVER_VERSION
+                || h.front_solver_version != crate::dem::FRONT_SOLVER_VERSION =>
+        {
+            tracing::warn!(
+                server_solver = %h.solver_version,
+                worker_solver = crate::dem::SOLVER_VERSION,
+                "the server's solver version is not this worker's: only runs queued for this worker's version will be claimed"
+            );
+        }
+        Ok(_) => {}
+        Err(e) => tracing::warn!(error = %e, "cannot read the server's /healthz"),
+    }
 }
 
 /// Sleeps `d`, waking early on shutdown. Returns whether we are stopping.
@@ -125,6 +146,10 @@ async fn slot_loop(s: Arc<Shared>, slot: usize) {
         worker: s.cfg.name.clone(),
         slots: s.cfg.slots as i64,
         threads: s.cfg.threads as i64,
+        solver_versions: Some(vec![
+            crate::dem::SOLVER_VERSION.into(),
+            crate::dem::FRONT_SOLVER_VERSION.into(),
+        ]),
     };
     while !s.stop.load(Ordering::SeqCst) {
         match s.client.claim(&body).await {
