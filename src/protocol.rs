@@ -528,10 +528,35 @@ pub struct ClaimRequest {
     pub threads: i64,
     /// The solver versions the worker runs (`GET /healthz` names the server's): only runs
     /// queued for one of them are leased, so a worker of another build never files results
-    /// under a version it did not run. 1–8 versions of 1–64 characters; absent: any run.
+    /// under a version it did not run. 1–8 versions of 1–64 characters; absent or null: any
+    /// run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(min_items = 1, max_items = 8)]
+    #[schema(schema_with = solver_versions_schema)]
     pub solver_versions: Option<Vec<String>>,
+}
+
+/// Most solver versions a claim may name.
+pub const MAX_SOLVER_VERSIONS: usize = 8;
+/// Longest solver version a claim may name, characters.
+pub const MAX_SOLVER_VERSION_CHARS: usize = 64;
+
+fn solver_versions_schema() -> utoipa::openapi::schema::Array {
+    use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, SchemaType, Type};
+    ArrayBuilder::new()
+        // null, like an absent field, names no versions
+        .schema_type(SchemaType::from_iter([Type::Array, Type::Null]))
+        .items(
+            ObjectBuilder::new()
+                .schema_type(Type::String)
+                .min_length(Some(1))
+                .max_length(Some(MAX_SOLVER_VERSION_CHARS)),
+        )
+        .min_items(Some(1))
+        .max_items(Some(MAX_SOLVER_VERSIONS))
+        .description(Some(
+            "The solver versions the worker runs: only runs queued for one of them are leased",
+        ))
+        .build()
 }
 
 fn one() -> i64 {

@@ -792,6 +792,64 @@ fn killed_server_restarts_on_the_same_file_and_the_sweep_completes() {
     }
 }
 
+/// After an upgrade of the server, the runs queued before it keep their solver version: the
+/// server says so at start, workers of the new build leave them, and a worker of the old
+/// build (or a client that names no versions) still claims them.
+#[test]
+fn runs_queued_for_another_solver_wait_for_a_worker_of_it() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut srv = Server::start("other-solver", &[]);
+    let id = srv.submit(&json!({ "name": "old", "base": base(0.05) }));
+    assert!(srv.proc.as_mut().unwrap().sigterm_and_wait(10));
+    // the run as a server of an older solver queued it
+    let db = srv.db.clone();
+    tokio::runtime::Runtime::new()
+        .unwrap()
+        .block_on(async move {
+            let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display()))
+                .await
+                .unwrap();
+            sqlx::query("UPDATE runs SET solver_version = 'demsweep-dem-0' WHERE sweep_id = ?")
+                .bind(id)
+                .execute(&pool)
+                .await
+                .unwrap();
+            pool.close().await;
+        });
+    srv.spawn();
+    let log = std::fs::read_to_string(srv.dir.join("server.log")).unwrap();
+    assert!(
+        log.contains("queued runs of another solver version") && log.contains("runs=1"),
+        "the server names the stranded runs at start: {log}"
+    );
+    let health = srv.get("/healthz");
+    let ours = json!([health["solver_version"], health["front_solver_version"]]);
+    let (code, _) = srv.post(
+        "/api/v1/leases",
+        &srv.work,
+        &json!({ "worker": "new", "solver_versions": ours }),
+    );
+    assert_eq!(code, 204, "a worker of this build leaves the old run");
+    let (code, v) = srv.post(
+        "/api/v1/leases",
+        &srv.work,
+        &json!({ "worker": "a", "solver_versions": ["x".repeat(65)] }),
+    );
+    assert_eq!(
+        (code, v["field"].clone()),
+        (422, json!("solver_versions")),
+        "{v}"
+    );
+    let (code, v) = srv.post(
+        "/api/v1/leases",
+        &srv.work,
+        &json!({ "worker": "old", "solver_versions": ["demsweep-dem-0"] }),
+    );
+    assert_eq!(code, 200, "{v}");
+    let run = srv.get(&format!("/api/v1/runs/{}", v["run_id"]));
+    assert_eq!(run["solver_version"], "demsweep-dem-0", "{run}");
+}
+
 #[test]
 fn stale_completion_is_refused_and_cancel_stops_runs() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

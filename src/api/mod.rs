@@ -13,7 +13,8 @@ use crate::protocol::{
     ErrorBody, FailRequest, FieldQuery, FitOutcome, Health, HeartbeatAction, HeartbeatReply,
     KMuQuery, Lease, PageQuery, Progress, RefinedValue, RunCounts, RunPage, RunState,
     RunStateReply, RunView, RunsQuery, SweepCancelled, SweepCreated, SweepPage, SweepSpecBody,
-    SweepState, SweepView, TableFormat, WorkerList, WorkerView,
+    SweepState, SweepView, TableFormat, WorkerList, WorkerView, MAX_SOLVER_VERSIONS,
+    MAX_SOLVER_VERSION_CHARS,
 };
 use crate::runner::RunRecord;
 use crate::spec::{RawRunSpec, RunSpec};
@@ -353,6 +354,18 @@ pub async fn serve(cfg: ServerConfig) -> Result<(), ServeError> {
     let listener = tokio::net::TcpListener::bind(cfg.listen).await?;
     let addr = listener.local_addr()?;
     tracing::info!(%addr, db = %cfg.db.display(), "demsweep server listening");
+    let ours = [
+        crate::dem::SOLVER_VERSION.to_string(),
+        crate::dem::FRONT_SOLVER_VERSION.to_string(),
+    ];
+    let stranded = store.queued_of_other_solvers(&ours).await?;
+    if stranded > 0 {
+        tracing::warn!(
+            runs = stranded,
+            "queued runs of another solver version: only workers of that version claim them \
+             (keep one running, or cancel and resubmit their sweeps to run them with this one)"
+        );
+    }
     let (app, _) = router(AppState {
         store: store.clone(),
         cfg: Arc::new(cfg),
@@ -1149,15 +1162,13 @@ async fn list_workers(State(st): State<AppState>) -> ApiResult<Json<WorkerList>>
 
 /// Longest worker name, characters (names are logged and listed).
 const MAX_WORKER_NAME: usize = 128;
-/// Most solver versions a worker may name in a claim.
-const MAX_SOLVER_VERSIONS: usize = 8;
 
-/// Lease the oldest queued run (204 when there is none). Expired leases are reaped first:
-/// each counts as a failed attempt.
+/// Lease the oldest queued run, of one of the worker's `solver_versions` when it names them
+/// (204 when there is none). Expired leases are reaped first: each counts as a failed attempt.
 #[utoipa::path(post, path = "/leases", tag = "work", security(("bearer" = [])),
     request_body = ClaimRequest,
     responses((status = 200, description = "A lease on a run", body = Lease),
-        (status = 204, description = "Nothing is queued"), InputErrors))]
+        (status = 204, description = "Nothing is queued (for the worker's solver versions)"), InputErrors))]
 #[tracing::instrument(skip_all)]
 async fn claim(State(st): State<AppState>, body: Body) -> ApiResult<Response> {
     let b: ClaimRequest = read_json(body, st.cfg.max_body_bytes).await?;
@@ -1183,8 +1194,13 @@ async fn claim(State(st): State<AppState>, body: Body) -> ApiResult<Response> {
                 format!("1 to {MAX_SOLVER_VERSIONS} versions when given"),
             ));
         }
-        if v.iter().any(|s| s.is_empty() || s.chars().count() > 64) {
-            return Err(bad("solver_versions", "each version 1 to 64 characters"));
+        if v.iter()
+            .any(|s| s.is_empty() || s.chars().count() > MAX_SOLVER_VERSION_CHARS)
+        {
+            return Err(bad(
+                "solver_versions",
+                format!("each version 1 to {MAX_SOLVER_VERSION_CHARS} characters"),
+            ));
         }
     }
     let t0 = Instant::now();

@@ -818,7 +818,9 @@ impl Store {
     /// Also returns the runs that the expiry failed for good (their sweeps decide again).
     ///
     /// With `solver_versions`, only a run queued for one of them is claimed (a worker of
-    /// another build leaves the rest to workers that run their version).
+    /// another build leaves the rest to workers that run their version). Such a claim walks
+    /// the queue in id order past the runs of other versions: it costs the same at any queue
+    /// length only while the queue's head is of its versions (docs/performance.md).
     pub async fn claim(
         &self,
         worker_id: i64,
@@ -883,6 +885,20 @@ impl Store {
             }),
             failed_for_good,
         })
+    }
+
+    /// Queued runs of a solver version not in `versions`: after an upgrade of the server, the
+    /// runs queued before it wait for a worker of the old build.
+    pub async fn queued_of_other_solvers(&self, versions: &[String]) -> Result<i64> {
+        let versions = serde_json::to_string(versions)?;
+        Ok(sqlx::query(
+            "SELECT count(*) FROM runs INDEXED BY runs_queued WHERE state = 'queued' \
+             AND solver_version NOT IN (SELECT value FROM json_each(?))",
+        )
+        .bind(versions)
+        .fetch_one(&self.pool)
+        .await?
+        .try_get(0)?)
     }
 
     /// The run, its spec and the solver version it was queued for, under a current lease.

@@ -119,7 +119,9 @@ async fn warn_on_other_solver(client: &ApiClient) {
             tracing::warn!(
                 server_solver = %h.solver_version,
                 worker_solver = crate::dem::SOLVER_VERSION,
-                "the server's solver version is not this worker's: only runs queued for this worker's version will be claimed"
+                server_front_solver = %h.front_solver_version,
+                worker_front_solver = crate::dem::FRONT_SOLVER_VERSION,
+                "the server's solver versions are not this worker's: only runs queued for this worker's versions will be claimed"
             );
         }
         Ok(_) => {}
