@@ -848,6 +848,24 @@ fn runs_queued_for_another_solver_wait_for_a_worker_of_it() {
     assert_eq!(code, 200, "{v}");
     let run = srv.get(&format!("/api/v1/runs/{}", v["run_id"]));
     assert_eq!(run["solver_version"], "demsweep-dem-0", "{run}");
+    // A run on an advancing-front bed is queued for the front's version, and a real worker
+    // of this build claims it by that version and completes it under it.
+    let mut front = base(0.05);
+    front["bed"]["preparation"] = json!("front");
+    let fid = srv.submit(&json!({ "name": "front", "base": front }));
+    let _w = srv.worker("w", &[]);
+    let v = srv.wait_sweep(fid, 180, all_settled);
+    assert_eq!(n(&v, "done"), 1, "{v}");
+    let run = &srv.runs(fid)[0];
+    assert_eq!(
+        run["solver_version"], health["front_solver_version"],
+        "{run}"
+    );
+    let run = srv.get(&format!("/api/v1/runs/{}", run["id"]));
+    assert_eq!(
+        run["metrics"]["solver_version"], health["front_solver_version"],
+        "{run}"
+    );
 }
 
 #[test]
