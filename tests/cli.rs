@@ -463,18 +463,28 @@ fn liggghts_export_writes_a_complete_deck() {
 #[test]
 fn a_closed_stdout_stops_the_command_without_a_panic() {
     let job = concat!(env!("CARGO_MANIFEST_DIR"), "/jobs/fig13-friction.toml");
-    let mut child = Command::new(BIN)
-        .args(["submit", job, "--dry-run"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // the read end closes before the child has parsed its arguments, so every write fails
-    drop(child.stdout.take());
-    let o = child.wait_with_output().unwrap();
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    assert!(!o.status.success(), "the write failed: {:?}", o.status);
+    // The read end closes before the child has parsed its arguments, so every write fails;
+    // unless another test's thread forks in between: its child holds a copy of the read end
+    // until it execs, and a write may then go through. So up to five tries, each without a
+    // panic, until one sees the failed write.
+    let mut statuses = Vec::new();
+    for _ in 0..5 {
+        let mut child = Command::new(BIN)
+            .args(["submit", job, "--dry-run"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let o = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        statuses.push(o.status);
+        if !o.status.success() {
+            return;
+        }
+    }
+    panic!("the write never failed: {statuses:?}");
 }
 
 /// `demsweep table --target`: rows of run folders are marked against a precision, by the rule
