@@ -536,3 +536,66 @@ fn local_tables_mark_rows_against_a_target() {
         "{stderr}"
     );
 }
+
+/// `demsweep bench --prepare --trace-settle`: one line per rest check, the step count rising
+/// by the check interval, the last at rest (E_kin < 1e-6 E_pot), and the energy shares of
+/// the 10 and 100 most energetic grains ordered and within [0, 1].
+#[test]
+fn a_traced_settle_prints_each_rest_check_and_ends_at_rest() {
+    let dir = common::temp_dir("cli", "trace");
+    let spec = concat!(env!("CARGO_MANIFEST_DIR"), "/jobs/tiny.toml");
+    let cache = dir.join("beds");
+    let o = demsweep(&[
+        "bench",
+        "--spec",
+        spec,
+        "--preparation",
+        "front",
+        "--prepare",
+        "--trace-settle",
+        "--threads",
+        "1",
+        "--steps",
+        "10",
+        "--bed-cache",
+        cache.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let field = |line: &str, key: &str| -> f64 {
+        line.split_whitespace()
+            .find_map(|kv| kv.strip_prefix(key)?.strip_prefix('='))
+            .unwrap_or_else(|| panic!("no {key} in {line}"))
+            .parse()
+            .unwrap()
+    };
+    let lines: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.starts_with("settle "))
+        .collect();
+    assert!(lines.len() >= 2, "{stdout}");
+    for (k, line) in lines.iter().enumerate() {
+        assert_eq!(field(line, "steps"), 1000.0 * (k + 1) as f64, "{line}");
+        let (top10, top100) = (field(line, "top10_share"), field(line, "top100_share"));
+        assert!((0.0..=top100).contains(&top10) && top100 <= 1.0, "{line}");
+    }
+    let last = lines[lines.len() - 1];
+    assert!(field(last, "ke_over_pe") < 1e-6, "{last}");
+    assert!(
+        field(lines[0], "ke_over_pe") >= 1e-6,
+        "not at rest at once: {}",
+        lines[0]
+    );
+    let report = stdout
+        .lines()
+        .find(|l| l.starts_with("preparation="))
+        .unwrap();
+    assert!(
+        report.contains(&format!("settle_steps={}", 1000 * lines.len())),
+        "the trace covers the whole settle: {report}"
+    );
+}

@@ -67,6 +67,11 @@ pub struct BenchArgs {
     /// placement and settling wall time, steps, φ, fill height.
     #[arg(long)]
     pub prepare: bool,
+    /// With --prepare: one line per rest check of the settle (every 1000 steps): E_kin/E_pot
+    /// and the share of the kinetic energy that the 10 and the 100 most energetic grains
+    /// hold (docs/model.md, "Advancing front").
+    #[arg(long, requires = "prepare")]
+    pub trace_settle: bool,
     /// Only place the advancing-front packing of the bed (no settle, no steps) and report
     /// its grains, wall time and solid fraction: affordable for a paper-size bed.
     #[arg(long)]
@@ -204,7 +209,12 @@ pub fn exec_bench(a: BenchArgs) -> Result<()> {
         if a.place_only {
             return place(&spec);
         }
-        bench_on(spec, threads, a.steps, a.skin, a.prepare, &a.cache.cache())
+        let prepare = match (a.prepare, a.trace_settle) {
+            (false, _) => Prepare::FromCache,
+            (true, false) => Prepare::Afresh,
+            (true, true) => Prepare::Traced,
+        };
+        bench_on(spec, threads, a.steps, a.skin, prepare, &a.cache.cache())
     })
 }
 
@@ -292,12 +302,21 @@ fn place(spec: &RunSpec) -> Result<()> {
     Ok(())
 }
 
+/// Where `demsweep bench` takes its bed from.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Prepare {
+    FromCache,
+    Afresh,
+    /// Afresh, with a line per rest check of the settle.
+    Traced,
+}
+
 fn bench_on(
     spec: RunSpec,
     threads: usize,
     steps: u64,
     skin: Option<f64>,
-    prepare: bool,
+    prepare: Prepare,
     cache: &BedCache,
 ) -> Result<()> {
     // checked by the spec's rules (positive, at most bed.d_max) before any work
@@ -305,11 +324,27 @@ fn bench_on(
         Some(s) => spec.with_raw(|r| r.solver.skin = s)?,
         None => spec.clone(),
     };
-    let bed = if prepare {
+    let bed = if prepare != Prepare::FromCache {
         let t0 = Instant::now();
-        let builder = demsweep::dem::bed::BedBuilder::new(&spec);
+        let mut builder = demsweep::dem::bed::BedBuilder::new(&spec);
         let placement = t0.elapsed().as_secs_f64();
-        let bed = builder.build();
+        loop {
+            let phase = builder.advance();
+            if prepare == Prepare::Traced {
+                let shares = builder.kinetic_energy_shares(&[10, 100]);
+                println!(
+                    "settle steps={} ke_over_pe={:.3e} top10_share={:.3} top100_share={:.3}",
+                    builder.steps(),
+                    builder.ke_over_pe(),
+                    shares[0],
+                    shares[1]
+                );
+            }
+            if phase == demsweep::dem::bed::Phase::Done {
+                break;
+            }
+        }
+        let bed = builder.finish();
         let total = t0.elapsed().as_secs_f64();
         let r = &bed.report;
         println!(

@@ -657,6 +657,12 @@ impl BedBuilder {
         self.ke_over_pe
     }
 
+    /// For each n of `ns`, the share of the kinetic energy held by the n most energetic
+    /// grains now (`Grains::kinetic_energy_shares`).
+    pub fn kinetic_energy_shares(&self, ns: &[usize]) -> Vec<f64> {
+        self.world.grains.kinetic_energy_shares(ns)
+    }
+
     pub fn grains(&self) -> usize {
         self.world.grains.len()
     }

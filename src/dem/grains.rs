@@ -76,18 +76,38 @@ impl Grains {
         apply(&mut self.id, order);
     }
 
+    /// Translational plus rotational kinetic energy of grain k, J.
+    fn grain_kinetic_energy(&self, k: usize) -> f64 {
+        let rot = if self.inv_inertia[k] > 0.0 {
+            self.omega[k].norm2() / self.inv_inertia[k]
+        } else {
+            0.0
+        };
+        0.5 * (self.mass[k] * self.vel[k].norm2() + rot)
+    }
+
     /// Translational plus rotational kinetic energy, J (summed in grain order).
     pub fn kinetic_energy(&self) -> f64 {
-        (0..self.len())
-            .map(|k| {
-                let rot = if self.inv_inertia[k] > 0.0 {
-                    self.omega[k].norm2() / self.inv_inertia[k]
+        (0..self.len()).map(|k| self.grain_kinetic_energy(k)).sum()
+    }
+
+    /// For each n of `ns`, the share of the kinetic energy that the n most energetic grains
+    /// hold (0 when nothing moves): how concentrated the motion is, e.g. in a settle's tail.
+    pub fn kinetic_energy_shares(&self, ns: &[usize]) -> Vec<f64> {
+        let mut e: Vec<f64> = (0..self.len())
+            .map(|k| self.grain_kinetic_energy(k))
+            .collect();
+        e.sort_unstable_by(|a, b| b.total_cmp(a));
+        let total: f64 = e.iter().sum();
+        ns.iter()
+            .map(|&n| {
+                if total > 0.0 {
+                    e[..n.min(e.len())].iter().sum::<f64>() / total
                 } else {
                     0.0
-                };
-                0.5 * (self.mass[k] * self.vel[k].norm2() + rot)
+                }
             })
-            .sum()
+            .collect()
     }
 
     /// Potential energy Σ m g (z − R) above the floor z = 0, J, for gravity `g` (m/s²).
@@ -100,5 +120,31 @@ impl Grains {
     /// Total volume of the grains, m³.
     pub fn volume(&self) -> f64 {
         self.radius.iter().map(|r| 4.0 / 3.0 * PI * r.powi(3)).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn energy_shares_rank_the_grains_by_their_kinetic_energy() {
+        let mut g = Grains::default();
+        for k in 0..3 {
+            g.push(Vec3::new(k as f64, 0.0, 1.0), 0.001, 1500.0);
+        }
+        assert_eq!(g.kinetic_energy_shares(&[1, 3]), vec![0.0, 0.0], "at rest");
+        // grain 2 moves at √3 times grain 0's speed: 3/4 of the energy; grain 1 spins
+        // with as much energy as grain 0 has
+        g.vel[0] = Vec3::new(1.0, 0.0, 0.0);
+        g.vel[2] = Vec3::new(0.0, 3f64.sqrt(), 0.0);
+        let e0 = 0.5 * g.mass[0];
+        g.omega[1] = Vec3::new(0.0, 0.0, (2.0 * e0 * g.inv_inertia[1]).sqrt());
+        let s = g.kinetic_energy_shares(&[1, 2, 3, 10]);
+        let expect = [0.6, 0.8, 1.0, 1.0];
+        for (got, want) in s.iter().zip(expect) {
+            assert!((got - want).abs() < 1e-12, "{s:?}");
+        }
+        assert!((g.kinetic_energy() - 5.0 * e0).abs() < 1e-12 * e0);
     }
 }
