@@ -169,6 +169,18 @@ def reference(rows, groups, out):
             f"- {name}: mean {m:.4g}, s.d. {100 * sd / m:.1f}%, standard error "
             f"{100 * sd / m / math.sqrt(len(v)):.1f}% ({len(v)} runs)"
         )
+    # the two sides of the reference against each other: does the side boundary itself
+    # move the wide-box value?
+    for name, key in (("F_deep", "f_deep_n"), ("k_win", "k_win")):
+        walls = [r[key] for r in ref if r["lateral"] == "walls"]
+        periodic = [r[key] for r in ref if r["lateral"] == "periodic"]
+        w = welch(walls, periodic)
+        if w is not None:
+            lines.append(
+                f"- {name}, walls ({len(walls)} runs) against periodic sides ({len(periodic)} runs) "
+                f"within the reference: {100 * (statistics.mean(walls) / statistics.mean(periodic) - 1):+.1f}%, "
+                f"Welch t {w[0]:+.1f} ({w[1]:.1f}), p {w[2]:.2g}"
+            )
     ref_bands = [statistics.mean(r["bands"][i] for r in ref) for i in range(len(BANDS))]
     lines += [
         "",
