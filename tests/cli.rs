@@ -463,10 +463,11 @@ fn liggghts_export_writes_a_complete_deck() {
 #[test]
 fn a_closed_stdout_stops_the_command_without_a_panic() {
     let job = concat!(env!("CARGO_MANIFEST_DIR"), "/jobs/fig13-friction.toml");
-    // The read end closes before the child has parsed its arguments, so every write fails;
-    // unless another test's thread forks in between: its child holds a copy of the read end
-    // until it execs, and a write may then go through. So up to five tries, each without a
-    // panic, until one sees the failed write.
+    // The read end is meant to close before the child writes, so that its write fails and
+    // SIGPIPE (restored to its default by main) ends it. A busy machine can undo that: this
+    // thread may be preempted between the spawn and the close while the child writes into
+    // the pipe's buffer and exits 0, or another test's fork may hold a copy of the read end
+    // until it execs. So up to five tries, each without a panic, until one ends by SIGPIPE.
     let mut statuses = Vec::new();
     for _ in 0..5 {
         let mut child = Command::new(BIN)
@@ -480,11 +481,19 @@ fn a_closed_stdout_stops_the_command_without_a_panic() {
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert!(!stderr.contains("panicked"), "{stderr}");
         statuses.push(o.status);
+        #[cfg(unix)]
+        {
+            use std::os::unix::process::ExitStatusExt;
+            if o.status.signal() == Some(libc::SIGPIPE) {
+                return;
+            }
+        }
+        #[cfg(not(unix))]
         if !o.status.success() {
             return;
         }
     }
-    panic!("the write never failed: {statuses:?}");
+    panic!("no try ended by the failed write: {statuses:?}");
 }
 
 /// `demsweep table --target`: rows of run folders are marked against a precision, by the rule
@@ -594,8 +603,14 @@ fn a_traced_settle_prints_each_rest_check_and_ends_at_rest() {
         .lines()
         .find(|l| l.starts_with("preparation="))
         .unwrap();
-    assert!(
-        report.contains(&format!("settle_steps={}", 1000 * lines.len())),
+    assert_eq!(
+        field(report, "settle_steps"),
+        1000.0 * lines.len() as f64,
         "the trace covers the whole settle: {report}"
+    );
+    assert_eq!(
+        field(last, "pours"),
+        field(report, "pours"),
+        "{last} / {report}"
     );
 }

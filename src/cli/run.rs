@@ -69,12 +69,13 @@ pub struct BenchArgs {
     pub prepare: bool,
     /// With --prepare: one line per rest check of the settle (every 1000 steps): E_kin/E_pot
     /// and the share of the kinetic energy that the 10 and the 100 most energetic grains
-    /// hold (docs/model.md, "Advancing front").
+    /// hold (docs/model.md, "The advancing front"). A check that pours the bed again shows
+    /// the old bed's E_kin/E_pot and the new bed's shares, with `pours` one higher.
     #[arg(long, requires = "prepare")]
     pub trace_settle: bool,
     /// Only place the advancing-front packing of the bed (no settle, no steps) and report
     /// its grains, wall time and solid fraction: affordable for a paper-size bed.
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["prepare", "trace_settle"])]
     pub place_only: bool,
     /// Bench the bed of this run spec (TOML) instead of the bench bed (e.g. jobs/paper.toml).
     #[arg(long, conflicts_with = "grains")]
@@ -333,8 +334,10 @@ fn bench_on(
             if prepare == Prepare::Traced {
                 let shares = builder.kinetic_energy_shares(&[10, 100]);
                 println!(
-                    "settle steps={} ke_over_pe={:.3e} top10_share={:.3} top100_share={:.3}",
+                    "settle steps={} pours={} ke_over_pe={:.3e} top10_share={:.3} \
+                     top100_share={:.3}",
                     builder.steps(),
+                    builder.pours(),
                     builder.ke_over_pe(),
                     shares[0],
                     shares[1]
@@ -349,13 +352,14 @@ fn bench_on(
         let r = &bed.report;
         println!(
             "preparation={} lateral={} grains={} placement_s={placement:.2} \
-             settle_s={:.2} prepare_s={total:.2} settle_steps={} \
+             settle_s={:.2} prepare_s={total:.2} settle_steps={} pours={} \
              solid_fraction={:.4} fill_height_m={:.5} wall_weight_share={:.4} at_rest={}",
             r.preparation,
             spec.raw().bed.lateral,
             r.grains,
             total - placement,
             r.settle_steps,
+            r.pours,
             r.solid_fraction,
             r.fill_height_m,
             r.wall_weight_share,

@@ -658,9 +658,18 @@ impl BedBuilder {
     }
 
     /// For each n of `ns`, the share of the kinetic energy held by the n most energetic
-    /// grains now (`Grains::kinetic_energy_shares`).
+    /// grains of the bed as it is now (`Grains::kinetic_energy_shares`): after a check that
+    /// poured again, the new bed's, where [`BedBuilder::ke_over_pe`] is still the old one's.
     pub fn kinetic_energy_shares(&self, ns: &[usize]) -> Vec<f64> {
         self.world.grains.kinetic_energy_shares(ns)
+    }
+
+    /// How many times the bed has been poured (or placed by the front) so far.
+    pub fn pours(&self) -> u32 {
+        match &self.source {
+            Source::Poured { pours, .. } => *pours,
+            Source::Packing { .. } => 1,
+        }
     }
 
     pub fn grains(&self) -> usize {

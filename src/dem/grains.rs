@@ -134,8 +134,8 @@ mod tests {
             g.push(Vec3::new(k as f64, 0.0, 1.0), 0.001, 1500.0);
         }
         assert_eq!(g.kinetic_energy_shares(&[1, 3]), vec![0.0, 0.0], "at rest");
-        // grain 2 moves at √3 times grain 0's speed: 3/4 of the energy; grain 1 spins
-        // with as much energy as grain 0 has
+        // grain 2 moves at √3 times grain 0's speed (3 E0), grain 1 spins with grain 0's
+        // E0: 3/5 of the total for the first, 4/5 for the first two
         g.vel[0] = Vec3::new(1.0, 0.0, 0.0);
         g.vel[2] = Vec3::new(0.0, 3f64.sqrt(), 0.0);
         let e0 = 0.5 * g.mass[0];
