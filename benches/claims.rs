@@ -5,7 +5,7 @@
 //! versions as a worker's do; a worker of another version finds nothing to claim, and what
 //! that costs at 50,000 queued runs (a scan of the queue) is measured too.
 
-use demsweep::dem::{FRONT_SOLVER_VERSION, SOLVER_VERSION};
+use demsweep::dem::solver_versions;
 use demsweep::store::Store;
 use demsweep::sweep::SweepSpec;
 use std::time::Instant;
@@ -39,7 +39,7 @@ async fn claims_at(queued: usize, other_build: bool) -> (f64, f64) {
     let versions: Vec<String> = if other_build {
         vec!["demsweep-dem-0".into()]
     } else {
-        vec![SOLVER_VERSION.into(), FRONT_SOLVER_VERSION.into()]
+        solver_versions()
     };
     let mut ms = Vec::new();
     for _ in 0..(queued / 2).min(200) {

@@ -230,10 +230,7 @@ fn main() {
                                 slots: 1,
                                 threads: 1,
                                 // as a worker claims: the version filter is on the path
-                                solver_versions: Some(vec![
-                                    demsweep::dem::SOLVER_VERSION.into(),
-                                    demsweep::dem::FRONT_SOLVER_VERSION.into(),
-                                ]),
+                                solver_versions: Some(demsweep::dem::solver_versions()),
                             };
                             let Some(Some(lease)) = timed(&tally, "claim", api.claim(&req)).await
                             else {

@@ -354,11 +354,9 @@ pub async fn serve(cfg: ServerConfig) -> Result<(), ServeError> {
     let listener = tokio::net::TcpListener::bind(cfg.listen).await?;
     let addr = listener.local_addr()?;
     tracing::info!(%addr, db = %cfg.db.display(), "demsweep server listening");
-    let ours = [
-        crate::dem::SOLVER_VERSION.to_string(),
-        crate::dem::FRONT_SOLVER_VERSION.to_string(),
-    ];
-    let stranded = store.queued_of_other_solvers(&ours).await?;
+    let stranded = store
+        .queued_of_other_solvers(&crate::dem::solver_versions())
+        .await?;
     if stranded > 0 {
         tracing::warn!(
             runs = stranded,

@@ -41,6 +41,11 @@ pub const SOLVER_VERSION: &str = "demsweep-dem-6";
 /// being placed a second time.
 pub const FRONT_SOLVER_VERSION: &str = "demsweep-dem-6+front-2";
 
+/// Every solver version this build runs (what a worker names when it claims), owned.
+pub fn solver_versions() -> Vec<String> {
+    vec![SOLVER_VERSION.into(), FRONT_SOLVER_VERSION.into()]
+}
+
 /// The version of the code a spec's curve depends on: [`FRONT_SOLVER_VERSION`] for beds of
 /// the advancing front, [`SOLVER_VERSION`] for every other. It names cached results and
 /// beds, and checkpoints are resumed only by the same one.

@@ -148,10 +148,7 @@ async fn slot_loop(s: Arc<Shared>, slot: usize) {
         worker: s.cfg.name.clone(),
         slots: s.cfg.slots as i64,
         threads: s.cfg.threads as i64,
-        solver_versions: Some(vec![
-            crate::dem::SOLVER_VERSION.into(),
-            crate::dem::FRONT_SOLVER_VERSION.into(),
-        ]),
+        solver_versions: Some(crate::dem::solver_versions()),
     };
     while !s.stop.load(Ordering::SeqCst) {
         match s.client.claim(&body).await {
