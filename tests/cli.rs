@@ -548,7 +548,9 @@ fn local_tables_mark_rows_against_a_target() {
 
 /// `demsweep bench --prepare --trace-settle`: one line per rest check, the step count rising
 /// by the check interval, the last at rest (E_kin < 1e-6 E_pot), and the energy shares of
-/// the 10 and 100 most energetic grains ordered and within [0, 1].
+/// the 10 and 100 most energetic grains ordered and within [0, 1], and so are the shares of
+/// the grains that moved more than 10⁻³ and 0.1 d_min since the last check and the centre
+/// of mass's share of the energy.
 #[test]
 fn a_traced_settle_prints_each_rest_check_and_ends_at_rest() {
     let dir = common::temp_dir("cli", "trace");
@@ -591,7 +593,18 @@ fn a_traced_settle_prints_each_rest_check_and_ends_at_rest() {
         assert_eq!(field(line, "steps"), 1000.0 * (k + 1) as f64, "{line}");
         let (top10, top100) = (field(line, "top10_share"), field(line, "top100_share"));
         assert!((0.0..=top100).contains(&top10) && top100 <= 1.0, "{line}");
+        let (small, large) = (
+            field(line, "moved_1e-3dmin_share"),
+            field(line, "moved_0.1dmin_share"),
+        );
+        assert!((0.0..=small).contains(&large) && small <= 1.0, "{line}");
+        assert!((0.0..=1.0).contains(&field(line, "com_share")), "{line}");
     }
+    assert!(
+        field(lines[0], "moved_1e-3dmin_share") > 0.5,
+        "the placed grains take up their weight: {}",
+        lines[0]
+    );
     let last = lines[lines.len() - 1];
     assert!(field(last, "ke_over_pe") < 1e-6, "{last}");
     assert!(

@@ -67,10 +67,12 @@ pub struct BenchArgs {
     /// placement and settling wall time, steps, φ, fill height.
     #[arg(long)]
     pub prepare: bool,
-    /// With --prepare: one line per rest check of the settle (every 1000 steps): E_kin/E_pot
-    /// and the share of the kinetic energy that the 10 and the 100 most energetic grains
-    /// hold (docs/model.md, "The advancing front"). A check that pours the bed again shows
-    /// the old bed's E_kin/E_pot and the new bed's shares, with `pours` one higher.
+    /// With --prepare: one line per rest check of the settle (every 1000 steps): E_kin/E_pot,
+    /// the share of the kinetic energy that the 10 and the 100 most energetic grains hold and
+    /// the share in the centre of mass's motion, and the shares of the grains that moved more
+    /// than 10⁻³ and 0.1 d_min since the last check (docs/model.md, "The advancing front"). A
+    /// check that pours the bed again shows the old bed's E_kin/E_pot and the new bed's
+    /// energy shares, with `pours` one higher and no displacements (`-`).
     #[arg(long, requires = "prepare")]
     pub trace_settle: bool,
     /// Only place the advancing-front packing of the bed (no settle, no steps) and report
@@ -329,19 +331,33 @@ fn bench_on(
         let t0 = Instant::now();
         let mut builder = demsweep::dem::bed::BedBuilder::new(&spec);
         let placement = t0.elapsed().as_secs_f64();
+        let d_min = spec.bed.d_min;
+        let mut then = builder.positions_by_id();
         loop {
+            let pours = builder.pours();
             let phase = builder.advance();
             if prepare == Prepare::Traced {
                 let shares = builder.kinetic_energy_shares(&[10, 100]);
+                // a check that poured again has no displacements to show
+                let (moved_small, moved_large) =
+                    match builder.moved_shares(&then, &[1e-3 * d_min, 0.1 * d_min]) {
+                        Some(m) if builder.pours() == pours => {
+                            (format!("{:.3}", m[0]), format!("{:.3}", m[1]))
+                        }
+                        _ => ("-".to_string(), "-".to_string()),
+                    };
                 println!(
                     "settle steps={} pours={} ke_over_pe={:.3e} top10_share={:.3} \
-                     top100_share={:.3}",
+                     top100_share={:.3} com_share={:.3} moved_1e-3dmin_share={moved_small} \
+                     moved_0.1dmin_share={moved_large}",
                     builder.steps(),
                     builder.pours(),
                     builder.ke_over_pe(),
                     shares[0],
-                    shares[1]
+                    shares[1],
+                    builder.centre_of_mass_share()
                 );
+                then = builder.positions_by_id();
             }
             if phase == demsweep::dem::bed::Phase::Done {
                 break;

@@ -664,6 +664,50 @@ impl BedBuilder {
         self.world.grains.kinetic_energy_shares(ns)
     }
 
+    /// The share of the bed's kinetic energy in its centre of mass's motion
+    /// (`Grains::centre_of_mass_share`).
+    pub fn centre_of_mass_share(&self) -> f64 {
+        self.world.grains.centre_of_mass_share()
+    }
+
+    /// The grains' positions indexed by grain id (a rebuild re-sorts the grains), m: the
+    /// reference for [`BedBuilder::moved_shares`].
+    pub fn positions_by_id(&self) -> Vec<Vec3> {
+        let g = &self.world.grains;
+        let mut pos = vec![Vec3::ZERO; g.len()];
+        for k in 0..g.len() {
+            pos[g.id[k] as usize] = g.pos[k];
+        }
+        pos
+    }
+
+    /// For each distance of `thresholds` (m), the share of the grains that moved farther than
+    /// it since `then` ([`BedBuilder::positions_by_id`] at an earlier check), across periodic
+    /// seams by the nearest image: how many grains an avalanche in the settle moves. `None`
+    /// when the bed was poured (or placed) again since, so its grains are others.
+    pub fn moved_shares(&self, then: &[Vec3], thresholds: &[f64]) -> Option<Vec<f64>> {
+        let g = &self.world.grains;
+        if then.len() != g.len() {
+            return None;
+        }
+        let period = self.world.period;
+        let moved: Vec<f64> = (0..g.len())
+            .map(|k| {
+                let (now, before) = (g.pos[k], then[g.id[k] as usize]);
+                period
+                    .map_or(now - before, |p| p.separation(now, before))
+                    .norm()
+            })
+            .collect();
+        let n = g.len().max(1) as f64;
+        Some(
+            thresholds
+                .iter()
+                .map(|&t| moved.iter().filter(|&&m| m > t).count() as f64 / n)
+                .collect(),
+        )
+    }
+
     /// How many times the bed has been poured (or placed by the front) so far.
     pub fn pours(&self) -> u32 {
         match &self.source {
@@ -1107,6 +1151,42 @@ mod tests {
                 r.solid_fraction
             );
         }
+    }
+
+    /// `moved_shares` follows each grain by its id through the rebuilds that re-sort the
+    /// grains: in the settle of a front bed hardly a grain moves by d_min, far less than
+    /// the distance between the grains that a re-sort swaps, which a comparison by index
+    /// would count as moves.
+    #[test]
+    fn moved_shares_follow_grains_by_id_through_re_sorting() {
+        let spec = crate::dem::testbed::small_spec()
+            .with_raw(|r| r.bed.preparation = "front".into())
+            .unwrap();
+        let mut b = BedBuilder::new(&spec);
+        let then = b.positions_by_id();
+        let by_index = b.world.grains.pos.clone();
+        let listed = b.world.rebuilds;
+        while b.world.rebuilds == listed && b.advance() != Phase::Done {}
+        assert!(b.world.rebuilds > listed, "no re-sort to follow");
+        let far = spec.bed.d_min;
+        let moved = b.moved_shares(&then, &[0.0, far, 1.0]).unwrap();
+        let g = &b.world.grains;
+        let naive = (0..g.len())
+            .filter(|&k| (g.pos[k] - by_index[k]).norm() > far)
+            .count() as f64
+            / g.len() as f64;
+        assert!(
+            moved[0] > 0.9,
+            "the placed grains take up their weight: {moved:?}"
+        );
+        assert!(moved[1] < 0.01, "{moved:?}");
+        assert!(
+            naive > 10.0 * moved[1].max(1e-3),
+            "index order kept: {naive}"
+        );
+        assert_eq!(moved[2], 0.0);
+        // another bed's grains are not compared
+        assert!(b.moved_shares(&then[1..], &[0.0]).is_none());
     }
 
     /// The cut-back keeps the longest prefix whose mean column top is at most the fill: two

@@ -91,6 +91,23 @@ impl Grains {
         (0..self.len()).map(|k| self.grain_kinetic_energy(k)).sum()
     }
 
+    /// The share of the kinetic energy in the motion of the centre of mass, M v_cm² / 2 over
+    /// E_kin (0 when nothing moves): near 1 when the whole bed moves as one, e.g. bouncing on
+    /// the floor with periodic sides.
+    pub fn centre_of_mass_share(&self) -> f64 {
+        let (mut momentum, mut mass) = (Vec3::ZERO, 0.0);
+        for k in 0..self.len() {
+            momentum += self.vel[k] * self.mass[k];
+            mass += self.mass[k];
+        }
+        let total = self.kinetic_energy();
+        if total > 0.0 && mass > 0.0 {
+            0.5 * momentum.norm2() / mass / total
+        } else {
+            0.0
+        }
+    }
+
     /// For each n of `ns`, the share of the kinetic energy that the n most energetic grains
     /// hold (0 when nothing moves): how concentrated the motion is, e.g. in a settle's tail.
     pub fn kinetic_energy_shares(&self, ns: &[usize]) -> Vec<f64> {
@@ -146,5 +163,25 @@ mod tests {
             assert!((got - want).abs() < 1e-12, "{s:?}");
         }
         assert!((g.kinetic_energy() - 5.0 * e0).abs() < 1e-12 * e0);
+    }
+
+    #[test]
+    fn the_centre_of_mass_share_separates_moving_together_from_moving_apart() {
+        let mut g = Grains::default();
+        for k in 0..2 {
+            g.push(Vec3::new(k as f64, 0.0, 1.0), 0.001, 1500.0);
+        }
+        assert_eq!(g.centre_of_mass_share(), 0.0, "at rest");
+        let v = Vec3::new(0.0, 0.0, 0.01);
+        g.vel = vec![v, v];
+        assert!((g.centre_of_mass_share() - 1.0).abs() < 1e-12, "together");
+        g.vel[1] = v * -1.0;
+        assert!(g.centre_of_mass_share().abs() < 1e-12, "apart");
+        // one moving, one at rest: M (v/2)² / 2 over m v² / 2 = 1/2; a spin adds energy, not
+        // momentum
+        g.vel[1] = Vec3::ZERO;
+        assert!((g.centre_of_mass_share() - 0.5).abs() < 1e-12);
+        g.omega[1] = Vec3::new(1.0, 0.0, 0.0);
+        assert!(g.centre_of_mass_share() < 0.5);
     }
 }
