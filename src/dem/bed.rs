@@ -23,7 +23,19 @@
 //! Advancing front (`bed.preparation = "front"`, [`super::front`]): the grains are placed
 //! geometrically to [`FRONT_MARGIN`] above the fill height and the placement is cut back to
 //! its longest prefix (in placement order, so every kept grain keeps its supports) whose
-//! mean column top is the fill height, and settled under gravity like a pour.
+//! mean column top is the fill height, and settled under gravity like a pour, except that
+//! its first [`BOUNCE_DAMPING_STEPS`] steps damp the bed's bounce on the floor. Placed with
+//! no overlaps, the bed drops by its elastic sag and bounces as a whole (about 65 Hz in a
+//! 60 mm bed), and nothing but the contacts damps that. Every 10 steps, each horizontal slab
+//! of thickness d_max loses the share 1 − exp(−10 Δt / τ), τ = [`BOUNCE_DAMPING_TIME`], of
+//! its mean vertical velocity:
+//!
+//! ```text
+//!   v̄_z(slab) = Σ m v_z / Σ m,    v_z ← v_z − (1 − e^{−10 Δt/τ}) v̄_z(slab)
+//! ```
+//!
+//! Relative motion within a slab (a grain rolling on, a contact's sliding) keeps its
+//! velocity. Rest is only checked once the damping has ended, with the spec's laws alone.
 //!
 //! The solid fraction reported is measured in the interior (one d_max away from walls, floor
 //! and surface), so wall layering does not bias it; the report also gives the fill height and
@@ -51,6 +63,14 @@ pub const FILL_TOLERANCE: f64 = 0.02;
 pub const FRONT_MARGIN: f64 = 3.0;
 /// Steps between two rest checks.
 const CHECK_EVERY: u64 = 1000;
+/// Steps at the start of an advancing-front settle during which the bed's bounce is damped
+/// (about two bounce periods of a 60 mm bed, 30 ms at the spec's Δt).
+pub const BOUNCE_DAMPING_STEPS: u64 = 4000;
+/// Time constant of the bounce damping, s: about critical for the 60 mm bed's bounce
+/// (ω ≈ 400 rad/s).
+pub const BOUNCE_DAMPING_TIME: f64 = 2e-3;
+/// Steps between two applications of the bounce damping.
+const BOUNCE_DAMPING_EVERY: u64 = 10;
 /// E_kin / E_pot that ends the preparation-friction phase when the spec's friction follows.
 const PHASE1_REST: f64 = 1e-4;
 /// E_kin / E_pot at which the bed counts as at rest.
@@ -527,6 +547,27 @@ pub struct BedBuilder {
     spec: RunSpec,
 }
 
+/// Takes the share `share` (0–1) of each horizontal slab's mass-weighted mean vertical
+/// velocity out of its grains' vertical velocities (slabs of `slab` m from z = 0). The
+/// collective vertical motion of the bed (its bounce on the floor) decays; velocities
+/// relative to the slab's mean, and horizontal ones, are left alone. In grain order, so the
+/// same at any thread count.
+pub fn damp_slab_bounce(grains: &mut Grains, slab: f64, share: f64) {
+    let layer = |z: f64| (z / slab).max(0.0) as usize;
+    let top = grains.pos.iter().map(|p| layer(p.z)).max().unwrap_or(0);
+    // (Σ m v_z, Σ m) per slab
+    let mut sums = vec![(0.0, 0.0); top + 1];
+    for k in 0..grains.len() {
+        let s = &mut sums[layer(grains.pos[k].z)];
+        s.0 += grains.mass[k] * grains.vel[k].z;
+        s.1 += grains.mass[k];
+    }
+    for k in 0..grains.len() {
+        let (momentum, mass) = sums[layer(grains.pos[k].z)];
+        grains.vel[k].z -= share * momentum / mass;
+    }
+}
+
 /// The spec's laws with another grain–grain and grain–wall friction.
 fn with_friction(laws: Laws, pp: Friction, pw: Friction) -> Laws {
     Laws {
@@ -720,6 +761,18 @@ impl BedBuilder {
         self.world.grains.len()
     }
 
+    /// Whether the next check interval damps the bounce: the first
+    /// [`BOUNCE_DAMPING_STEPS`] of each placement by the advancing front.
+    fn damps_bounce(&self) -> bool {
+        matches!(
+            self.source,
+            Source::Poured {
+                front_height: Some(_),
+                ..
+            }
+        ) && self.world.steps < BOUNCE_DAMPING_STEPS
+    }
+
     /// Whether the preparation friction differs from the spec's (two phases).
     fn two_phase(&self) -> bool {
         match &self.source {
@@ -740,13 +793,24 @@ impl BedBuilder {
         if self.phase == Phase::Done {
             return Phase::Done;
         }
-        self.world.run(CHECK_EVERY);
+        let damping = self.damps_bounce();
+        if damping {
+            let share =
+                1.0 - (-(BOUNCE_DAMPING_EVERY as f64) * self.world.dt / BOUNCE_DAMPING_TIME).exp();
+            for _ in 0..CHECK_EVERY / BOUNCE_DAMPING_EVERY {
+                self.world.run(BOUNCE_DAMPING_EVERY);
+                damp_slab_bounce(&mut self.world.grains, self.spec.bed.d_max, share);
+            }
+        } else {
+            self.world.run(CHECK_EVERY);
+        }
         self.phase_steps += CHECK_EVERY;
         let pe = self.world.grains.potential_energy(GRAVITY);
         let ke = self.world.grains.kinetic_energy();
         self.ke_over_pe = if pe > 0.0 { ke / pe } else { 0.0 };
         let timed_out = self.phase_steps >= self.max_phase_steps;
-        let rest = self.ke_over_pe < REST;
+        // a damped bed is never taken for one at rest
+        let rest = self.ke_over_pe < REST && !damping;
         match self.phase {
             // with another preparation friction, the spec's takes over once the pour is
             // nearly still (a two-phase bed never meets `rest` before this)
@@ -1151,6 +1215,58 @@ mod tests {
                 r.solid_fraction
             );
         }
+    }
+
+    /// The bounce damping takes each slab's mean vertical velocity out (share 1) or a part
+    /// of it, and leaves the velocities relative to the mean and the horizontal ones alone.
+    #[test]
+    fn the_bounce_damping_takes_out_each_slabs_mean_vertical_velocity() {
+        let mut g = Grains::default();
+        // two grains in the slab [0, 1) m, one in [1, 2), one in [3, 4) (and no grain in [2, 3))
+        for (z, vz) in [(0.2, 1.0), (0.7, 3.0), (1.5, -2.0), (3.1, 0.5)] {
+            g.push(Vec3::new(0.0, 0.0, z), 0.01, 1500.0);
+            let last = g.len() - 1;
+            g.vel[last] = Vec3::new(0.3, -0.1, vz);
+        }
+        let mut half = g.clone();
+        damp_slab_bounce(&mut g, 1.0, 1.0);
+        let vz: Vec<f64> = g.vel.iter().map(|v| v.z).collect();
+        // equal masses: the first slab's mean is 2, the others' their one grain's
+        assert_eq!(vz, vec![-1.0, 1.0, 0.0, 0.0]);
+        assert!(g.vel.iter().all(|v| v.x == 0.3 && v.y == -0.1));
+        damp_slab_bounce(&mut half, 1.0, 0.5);
+        let vz: Vec<f64> = half.vel.iter().map(|v| v.z).collect();
+        assert_eq!(vz, vec![0.0, 2.0, -1.0, 0.25]);
+    }
+
+    /// A front bed is not taken for one at rest while its bounce is damped: the rest
+    /// criterion counts from the first check after the damping, with the spec's laws alone.
+    /// A front builder given a bed already at rest goes on to the first undamped check.
+    #[test]
+    fn a_front_bed_is_at_rest_only_after_its_bounce_damping() {
+        let settled = crate::dem::testbed::small_bed();
+        // at the settled bed's own fill height, so that it is not placed again
+        let spec = crate::dem::testbed::small_spec()
+            .with_raw(|r| {
+                r.bed.preparation = "front".into();
+                r.bed.height = settled.report.fill_height_m;
+            })
+            .unwrap();
+        let mut b = BedBuilder::new(&spec);
+        b.world = settled.world.clone();
+        b.world.steps = 0;
+        let mut checks = Vec::new();
+        let last = loop {
+            let phase = b.advance();
+            checks.push((b.world.steps, b.ke_over_pe()));
+            if phase == Phase::Done {
+                break b.world.steps;
+            }
+        };
+        // at rest at every check, damped or not
+        assert!(checks.iter().all(|&(_, r)| r < REST), "{checks:?}");
+        assert_eq!(last, BOUNCE_DAMPING_STEPS + CHECK_EVERY, "{checks:?}");
+        assert!(b.finish().report.at_rest);
     }
 
     /// `moved_shares` follows each grain by its id through the rebuilds that re-sort the

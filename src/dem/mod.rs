@@ -38,8 +38,9 @@ pub const SOLVER_VERSION: &str = "demsweep-dem-6";
 /// [`SOLVER_VERSION`] with the revision of the advancing-front preparation: a change that
 /// alters only front beds bumps this one, so that the cached results of poured beds stay
 /// valid. Revision 2 (2026-12-18): the placement is cut back to the fill height instead of
-/// being placed a second time.
-pub const FRONT_SOLVER_VERSION: &str = "demsweep-dem-6+front-2";
+/// being placed a second time. Revision 3 (2026-12-18): the settle's first steps damp the
+/// bed's bounce on the floor (`bed::damp_slab_bounce`).
+pub const FRONT_SOLVER_VERSION: &str = "demsweep-dem-6+front-3";
 
 /// Every solver version this build runs (what a worker names when it claims), owned.
 pub fn solver_versions() -> Vec<String> {
