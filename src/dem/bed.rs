@@ -724,8 +724,9 @@ impl BedBuilder {
 
     /// For each distance of `thresholds` (m), the share of the grains that moved farther than
     /// it since `then` ([`BedBuilder::positions_by_id`] at an earlier check), across periodic
-    /// seams by the nearest image: how many grains an avalanche in the settle moves. `None`
-    /// when the bed was poured (or placed) again since, so its grains are others.
+    /// seams by the nearest image: how much of the bed is still moving in the settle. `None`
+    /// when `then` holds another number of grains (the bed was poured or placed again since;
+    /// a caller that may see a re-pour of the same count also compares [`BedBuilder::pours`]).
     pub fn moved_shares(&self, then: &[Vec3], thresholds: &[f64]) -> Option<Vec<f64>> {
         let g = &self.world.grains;
         if then.len() != g.len() {
