@@ -63,14 +63,21 @@ pub const FILL_TOLERANCE: f64 = 0.02;
 pub const FRONT_MARGIN: f64 = 3.0;
 /// Steps between two rest checks.
 const CHECK_EVERY: u64 = 1000;
-/// Steps at the start of an advancing-front settle during which the bed's bounce is damped
-/// (about two bounce periods of a 60 mm bed, 30 ms at the spec's Δt).
+/// Steps at the start of each advancing-front placement's settle during which the bed's
+/// bounce is damped: about two bounce periods of a 60 mm bed (30 ms at the paper's Δt).
+/// Taller beds bounce more slowly, so the window covers less of their bounce; the rest
+/// check after it decides either way.
 pub const BOUNCE_DAMPING_STEPS: u64 = 4000;
-/// Time constant of the bounce damping, s: about critical for the 60 mm bed's bounce
-/// (ω ≈ 400 rad/s).
+/// Time constant of the bounce damping, s: a damping ratio 1 / (2 ω τ) ≈ 0.6 for the 60 mm
+/// bed's bounce (ω ≈ 400 rad/s).
 pub const BOUNCE_DAMPING_TIME: f64 = 2e-3;
 /// Steps between two applications of the bounce damping.
 const BOUNCE_DAMPING_EVERY: u64 = 10;
+// the damping window is whole check intervals of whole damping intervals
+const _: () = assert!(
+    BOUNCE_DAMPING_STEPS.is_multiple_of(CHECK_EVERY)
+        && CHECK_EVERY.is_multiple_of(BOUNCE_DAMPING_EVERY)
+);
 /// E_kin / E_pot that ends the preparation-friction phase when the spec's friction follows.
 const PHASE1_REST: f64 = 1e-4;
 /// E_kin / E_pot at which the bed counts as at rest.
@@ -553,7 +560,10 @@ pub struct BedBuilder {
 /// relative to the slab's mean, and horizontal ones, are left alone. In grain order, so the
 /// same at any thread count.
 pub fn damp_slab_bounce(grains: &mut Grains, slab: f64, share: f64) {
-    let layer = |z: f64| (z / slab).max(0.0) as usize;
+    // at most one slab per grain above the others (a grain flung far up, or a non-finite z,
+    // shares the top slab instead of growing the table)
+    let count = grains.len();
+    let layer = |z: f64| ((z / slab).max(0.0) as usize).min(count);
     let top = grains.pos.iter().map(|p| layer(p.z)).max().unwrap_or(0);
     // (Σ m v_z, Σ m) per slab
     let mut sums = vec![(0.0, 0.0); top + 1];
@@ -816,7 +826,8 @@ impl BedBuilder {
             // with another preparation friction, the spec's takes over once the pour is
             // nearly still (a two-phase bed never meets `rest` before this)
             Phase::Preparation
-                if self.two_phase() && (self.ke_over_pe < PHASE1_REST || timed_out) =>
+                if self.two_phase()
+                    && ((self.ke_over_pe < PHASE1_REST && !damping) || timed_out) =>
             {
                 self.world.set_laws(self.laws);
                 self.phase = Phase::Final;
@@ -1268,6 +1279,30 @@ mod tests {
         assert!(checks.iter().all(|&(_, r)| r < REST), "{checks:?}");
         assert_eq!(last, BOUNCE_DAMPING_STEPS + CHECK_EVERY, "{checks:?}");
         assert!(b.finish().report.at_rest);
+    }
+
+    /// With a preparation friction, the spec's friction does not take over while the bounce
+    /// is damped either: a front builder given a bed already far below the first phase's
+    /// criterion keeps the preparation friction through the damping.
+    #[test]
+    fn the_preparation_friction_lasts_through_the_bounce_damping() {
+        let settled = crate::dem::testbed::small_bed();
+        let spec = crate::dem::testbed::small_spec()
+            .with_raw(|r| {
+                r.bed.preparation = "front".into();
+                r.bed.preparation_friction = Some(0.1);
+                r.bed.height = settled.report.fill_height_m;
+            })
+            .unwrap();
+        let mut b = BedBuilder::new(&spec);
+        assert!(b.two_phase());
+        b.world = settled.world.clone();
+        b.world.steps = 0;
+        while b.world.steps < BOUNCE_DAMPING_STEPS {
+            assert_eq!(b.advance(), Phase::Preparation);
+            assert!(b.ke_over_pe() < PHASE1_REST, "{}", b.ke_over_pe());
+        }
+        assert_eq!(b.advance(), Phase::Final, "the first undamped check");
     }
 
     /// `moved_shares` follows each grain by its id through the rebuilds that re-sort the
