@@ -1251,22 +1251,30 @@ mod tests {
         assert_eq!(vz, vec![0.0, 2.0, -1.0, 0.25]);
     }
 
-    /// A front bed is not taken for one at rest while its bounce is damped: the rest
-    /// criterion counts from the first check after the damping, with the spec's laws alone.
-    /// A front builder given a bed already at rest goes on to the first undamped check.
-    #[test]
-    fn a_front_bed_is_at_rest_only_after_its_bounce_damping() {
+    /// A front builder (with the preparation friction `friction`, if any) whose world is
+    /// replaced by the small settled bed at step 0: a bed at rest from the first check on. At
+    /// the settled bed's own fill height, so that it is not placed again.
+    fn front_builder_on_a_bed_at_rest(friction: Option<f64>) -> BedBuilder {
         let settled = crate::dem::testbed::small_bed();
-        // at the settled bed's own fill height, so that it is not placed again
         let spec = crate::dem::testbed::small_spec()
             .with_raw(|r| {
                 r.bed.preparation = "front".into();
+                r.bed.preparation_friction = friction;
                 r.bed.height = settled.report.fill_height_m;
             })
             .unwrap();
         let mut b = BedBuilder::new(&spec);
         b.world = settled.world.clone();
         b.world.steps = 0;
+        b
+    }
+
+    /// A front bed is not taken for one at rest while its bounce is damped: the rest
+    /// criterion counts from the first check after the damping, with the spec's laws alone.
+    /// A front builder given a bed already at rest goes on to the first undamped check.
+    #[test]
+    fn a_front_bed_is_at_rest_only_after_its_bounce_damping() {
+        let mut b = front_builder_on_a_bed_at_rest(None);
         let mut checks = Vec::new();
         let last = loop {
             let phase = b.advance();
@@ -1286,18 +1294,8 @@ mod tests {
     /// criterion keeps the preparation friction through the damping.
     #[test]
     fn the_preparation_friction_lasts_through_the_bounce_damping() {
-        let settled = crate::dem::testbed::small_bed();
-        let spec = crate::dem::testbed::small_spec()
-            .with_raw(|r| {
-                r.bed.preparation = "front".into();
-                r.bed.preparation_friction = Some(0.1);
-                r.bed.height = settled.report.fill_height_m;
-            })
-            .unwrap();
-        let mut b = BedBuilder::new(&spec);
+        let mut b = front_builder_on_a_bed_at_rest(Some(0.1));
         assert!(b.two_phase());
-        b.world = settled.world.clone();
-        b.world.steps = 0;
         while b.world.steps < BOUNCE_DAMPING_STEPS {
             assert_eq!(b.advance(), Phase::Preparation);
             assert!(b.ke_over_pe() < PHASE1_REST, "{}", b.ke_over_pe());
