@@ -553,37 +553,8 @@ fn local_tables_mark_rows_against_a_target() {
 /// of mass's share of the energy.
 #[test]
 fn a_traced_settle_prints_each_rest_check_and_ends_at_rest() {
-    let dir = common::temp_dir("cli", "trace");
-    let spec = concat!(env!("CARGO_MANIFEST_DIR"), "/jobs/tiny.toml");
-    let cache = dir.join("beds");
-    let o = demsweep(&[
-        "bench",
-        "--spec",
-        spec,
-        "--preparation",
-        "front",
-        "--prepare",
-        "--trace-settle",
-        "--threads",
-        "1",
-        "--steps",
-        "10",
-        "--bed-cache",
-        cache.to_str().unwrap(),
-    ]);
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    let field = |line: &str, key: &str| -> f64 {
-        line.split_whitespace()
-            .find_map(|kv| kv.strip_prefix(key)?.strip_prefix('='))
-            .unwrap_or_else(|| panic!("no {key} in {line}"))
-            .parse()
-            .unwrap()
-    };
+    let stdout = traced_tiny_settle("trace", &["--preparation", "front"]);
+    let field = |line: &str, key: &str| -> f64 { trace_value(line, key).parse().unwrap() };
     let lines: Vec<&str> = stdout
         .lines()
         .filter(|l| l.starts_with("settle "))
@@ -626,4 +597,74 @@ fn a_traced_settle_prints_each_rest_check_and_ends_at_rest() {
         field(report, "pours"),
         "{last} / {report}"
     );
+}
+
+/// A traced settle that pours the bed again: the check that re-pours shows no displacements
+/// (`-`: the new bed's grains are others) and the pour count one higher; every other check
+/// shows both shares. The tiny poured bed misses its fill height once and is poured again.
+#[test]
+fn a_traced_re_pour_shows_no_displacements_at_the_check_that_pours() {
+    let stdout = traced_tiny_settle("trace-pour", &[]);
+    let value = |line: &str, key: &str| trace_value(line, key).to_string();
+    let lines: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.starts_with("settle "))
+        .collect();
+    let mut pours = "1".to_string();
+    let mut re_pours = 0;
+    for line in &lines {
+        let now = value(line, "pours");
+        let moved = [
+            value(line, "moved_1e-3dmin_share"),
+            value(line, "moved_0.1dmin_share"),
+        ];
+        if now != pours {
+            re_pours += 1;
+            assert_eq!(moved, ["-", "-"], "{line}");
+        } else {
+            for m in &moved {
+                let share: f64 = m.parse().unwrap_or_else(|_| panic!("{line}"));
+                assert!((0.0..=1.0).contains(&share), "{line}");
+            }
+        }
+        pours = now;
+    }
+    assert_eq!(re_pours, 1, "the tiny bed is poured twice: {stdout}");
+}
+
+/// The stdout of `demsweep bench --spec jobs/tiny.toml --prepare --trace-settle` (one
+/// thread, 10 timed steps, a fresh bed cache) with `extra` arguments; asserts it succeeded.
+fn traced_tiny_settle(name: &str, extra: &[&str]) -> String {
+    let dir = common::temp_dir("cli", name);
+    let spec = concat!(env!("CARGO_MANIFEST_DIR"), "/jobs/tiny.toml");
+    let cache = dir.join("beds");
+    let mut args = vec![
+        "bench",
+        "--spec",
+        spec,
+        "--prepare",
+        "--trace-settle",
+        "--threads",
+        "1",
+        "--steps",
+        "10",
+        "--bed-cache",
+        cache.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let o = demsweep(&args);
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    stdout
+}
+
+/// The value of `key=` in a trace line.
+fn trace_value<'a>(line: &'a str, key: &str) -> &'a str {
+    line.split_whitespace()
+        .find_map(|kv| kv.strip_prefix(key)?.strip_prefix('='))
+        .unwrap_or_else(|| panic!("no {key} in {line}"))
 }
