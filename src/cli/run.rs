@@ -314,6 +314,33 @@ enum Prepare {
     Traced,
 }
 
+/// The `--trace-settle` line of the rest check just made by `builder`: `then` holds the
+/// positions at the check before (by id), `pours` the pour count before this check, `d_min`
+/// the smallest diameter (m). A check that poured again shows no displacements (`-`).
+fn trace_line(
+    builder: &demsweep::dem::bed::BedBuilder,
+    then: &[demsweep::dem::vec3::Vec3],
+    pours: u32,
+    d_min: f64,
+) -> String {
+    let shares = builder.kinetic_energy_shares(&[10, 100]);
+    let (moved_small, moved_large) = match builder.moved_shares(then, &[1e-3 * d_min, 0.1 * d_min])
+    {
+        Some(m) if builder.pours() == pours => (format!("{:.3}", m[0]), format!("{:.3}", m[1])),
+        _ => ("-".to_string(), "-".to_string()),
+    };
+    format!(
+        "settle steps={} pours={} ke_over_pe={:.3e} top10_share={:.3} top100_share={:.3} \
+         com_share={:.3} moved_1e-3dmin_share={moved_small} moved_0.1dmin_share={moved_large}",
+        builder.steps(),
+        builder.pours(),
+        builder.ke_over_pe(),
+        shares[0],
+        shares[1],
+        builder.centre_of_mass_share()
+    )
+}
+
 fn bench_on(
     spec: RunSpec,
     threads: usize,
@@ -337,26 +364,7 @@ fn bench_on(
             let pours = builder.pours();
             let phase = builder.advance();
             if prepare == Prepare::Traced {
-                let shares = builder.kinetic_energy_shares(&[10, 100]);
-                // a check that poured again has no displacements to show
-                let (moved_small, moved_large) =
-                    match builder.moved_shares(&then, &[1e-3 * d_min, 0.1 * d_min]) {
-                        Some(m) if builder.pours() == pours => {
-                            (format!("{:.3}", m[0]), format!("{:.3}", m[1]))
-                        }
-                        _ => ("-".to_string(), "-".to_string()),
-                    };
-                println!(
-                    "settle steps={} pours={} ke_over_pe={:.3e} top10_share={:.3} \
-                     top100_share={:.3} com_share={:.3} moved_1e-3dmin_share={moved_small} \
-                     moved_0.1dmin_share={moved_large}",
-                    builder.steps(),
-                    builder.pours(),
-                    builder.ke_over_pe(),
-                    shares[0],
-                    shares[1],
-                    builder.centre_of_mass_share()
-                );
+                println!("{}", trace_line(&builder, &then, pours, d_min));
                 then = builder.positions_by_id();
             }
             if phase == demsweep::dem::bed::Phase::Done {

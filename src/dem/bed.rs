@@ -578,6 +578,20 @@ pub fn damp_slab_bounce(grains: &mut Grains, slab: f64, share: f64) {
     }
 }
 
+/// How far each grain of `world` is from its position in `then` (indexed by grain id, as
+/// [`BedBuilder::positions_by_id`] gives them), m, in grain order; across periodic seams by
+/// the nearest image. `then` must hold a position for every id.
+fn displacements_by_id<'a>(world: &'a World, then: &'a [Vec3]) -> impl Iterator<Item = f64> + 'a {
+    let g = &world.grains;
+    (0..g.len()).map(move |k| {
+        let (now, before) = (g.pos[k], then[g.id[k] as usize]);
+        world
+            .period
+            .map_or(now - before, |p| p.separation(now, before))
+            .norm()
+    })
+}
+
 /// The spec's laws with another grain–grain and grain–wall friction.
 fn with_friction(laws: Laws, pp: Friction, pw: Friction) -> Laws {
     Laws {
@@ -742,15 +756,7 @@ impl BedBuilder {
         if then.len() != g.len() {
             return None;
         }
-        let period = self.world.period;
-        let moved: Vec<f64> = (0..g.len())
-            .map(|k| {
-                let (now, before) = (g.pos[k], then[g.id[k] as usize]);
-                period
-                    .map_or(now - before, |p| p.separation(now, before))
-                    .norm()
-            })
-            .collect();
+        let moved: Vec<f64> = displacements_by_id(&self.world, then).collect();
         let n = g.len().max(1) as f64;
         Some(
             thresholds
@@ -881,16 +887,7 @@ impl BedBuilder {
                 self.at_rest = rest;
             }
             Source::Packing { start, mode } => {
-                let g = &self.world.grains;
-                let period = self.world.period;
-                let moved = (0..g.len())
-                    .map(|k| {
-                        let (now, then) = (g.pos[k], start[g.id[k] as usize]);
-                        period
-                            .map_or(now - then, |p| p.separation(now, then))
-                            .norm()
-                    })
-                    .fold(0.0, f64::max);
+                let moved = displacements_by_id(&self.world, start).fold(0.0, f64::max);
                 self.max_displacement = Some(moved);
                 self.at_rest = match mode {
                     PackingMode::Settle => rest,
