@@ -32,6 +32,26 @@ BANDS = [(0.005 * i, 0.005 * (i + 1)) for i in range(5)]  # m
 REF_WIDTH = 0.10  # m: W/R~ >= 10 is the wide-box reference
 
 
+def curve_measures(text, rho, r):
+    """k_win, F_deep (N) and the band means (N) of one curve: `text` a curve CSV (depth_m,
+    f_bottom_n, ...), rho the grain density (kg/m^3), r the intruder's radius (m)."""
+    s_area = math.pi * r * r
+    pts = [
+        (float(row["depth_m"]), float(row["f_bottom_n"]))
+        for row in csv.DictReader(text.splitlines())
+    ]
+    win = [(h / r, fb / (rho * G * s_area * r)) for h, fb in pts if X_LO <= h / r <= X_HI]
+    mx = sum(x for x, _ in win) / len(win)
+    my = sum(y for _, y in win) / len(win)
+    k_win = sum((x - mx) * (y - my) for x, y in win) / sum((x - mx) ** 2 for x, _ in win)
+    deep = [fb for h, fb in pts if DEEP[0] <= h <= DEEP[1]]
+    return {
+        "k_win": k_win,
+        "f_deep_n": sum(deep) / len(deep),
+        "bands": [statistics.mean([fb for h, fb in pts if lo <= h < hi]) for lo, hi in BANDS],
+    }
+
+
 def load(path):
     if path.endswith(".db"):
         return sqlite3.connect(path)
@@ -67,19 +87,6 @@ def main():
         r = intr["radius"]
         if intr.get("shape", "cylinder") != "cylinder" or abs(r - 0.010) > 1e-9:
             continue
-        rho = mat["density"]
-        s_area = math.pi * r * r
-        pts = [
-            (float(row["depth_m"]), float(row["f_bottom_n"]))
-            for row in csv.DictReader(text.splitlines())
-        ]
-        win = [(h / r, fb / (rho * G * s_area * r)) for h, fb in pts if X_LO <= h / r <= X_HI]
-        n = len(win)
-        mx = sum(x for x, _ in win) / n
-        my = sum(y for _, y in win) / n
-        k_win = sum((x - mx) * (y - my) for x, y in win) / sum((x - mx) ** 2 for x, _ in win)
-        deep = [fb for h, fb in pts if DEEP[0] <= h <= DEEP[1]]
-        bands = [statistics.mean([fb for h, fb in pts if lo <= h < hi]) for lo, hi in BANDS]
         rows.append(
             {
                 "width_m": bed["width"],
@@ -90,9 +97,7 @@ def main():
                 "k": f.get("slope"),
                 "h0_over_r": f.get("h0_over_r"),
                 "at_bound": f.get("breakpoint_at_bound"),
-                "k_win": k_win,
-                "f_deep_n": sum(deep) / len(deep),
-                "bands": bands,
+                **curve_measures(text, mat["density"], r),
             }
         )
     rows.sort(key=lambda r: (r["height_m"], r["lateral"], r["width_m"], r["seed"]))

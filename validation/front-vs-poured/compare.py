@@ -1,0 +1,117 @@
+#!/usr/bin/env python3
+"""The bench penetration on beds placed by the advancing front against the same point on
+poured beds (validation/front-vs-poured/README.md).
+
+Front: the runs in this folder (front-seedN/, `demsweep run` of front-seedN.toml, with the
+fit.json it writes). Poured: the confinement study's periodic W/R~ = 8 runs at H = 60 mm
+(studies/confinement/results.sql, seeds 1-6), the same spec but for the preparation. Both are
+measured as docs/confinement.md measures (studies/confinement_window.py): k (the two-segment
+fit), k_win (x = 1.0-2.5), F_deep (h 20-25 mm) and the band means; the interior solid fraction
+from each bed's report. Writes README-table.md here and prints it.
+
+usage: validation/front-vs-poured/compare.py
+"""
+import glob
+import json
+import os
+import statistics
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "..", "..", "studies"))
+import confinement_window as cw  # noqa: E402
+
+WIDTH, HEIGHT, LATERAL = 0.08, 0.060, "periodic"
+R = 0.010  # intruder radius, m
+
+
+def front_rows():
+    rows = []
+    for spec in sorted(glob.glob(os.path.join(HERE, "front-seed*.toml"))):
+        out = spec[: -len(".toml")]
+        curve = os.path.join(out, "curve.csv")
+        if not os.path.exists(curve):
+            continue
+        run = json.load(open(os.path.join(out, "run.json")))
+        rho = json.load(open(os.path.join(out, "spec.json")))["material"]["density"]
+        fit = json.load(open(os.path.join(out, "fit.json")))
+        rows.append({
+            "seed": int(out.rsplit("seed", 1)[1]),
+            "phi": run["solid_fraction"],
+            "k": fit.get("slope"),
+            **cw.curve_measures(open(curve).read(), rho, R),
+        })
+    return rows
+
+
+def poured_rows():
+    path = os.path.join(HERE, "..", "..", "studies", "confinement", "results.sql")
+    con = cw.load(path)
+    specs = json.load(open(os.path.join(os.path.dirname(path), "specs.json")))
+    rows = []
+    for h, metrics, fit, text in con.execute(
+        "SELECT r.spec_hash, r.metrics_json, r.fit_json, c.csv FROM results r "
+        "JOIN curves c ON c.result_id = r.id"
+    ):
+        bed = specs[h]["bed"]
+        if (bed["width"], bed["height"], bed.get("lateral", "walls")) != (WIDTH, HEIGHT, LATERAL):
+            continue
+        if specs[h]["intruder"]["radius"] != R:
+            continue
+        m, f = json.loads(metrics), json.loads(fit)
+        rows.append({
+            "seed": bed["seed"],
+            "phi": m["bed"]["solid_fraction"],
+            "k": f.get("slope"),
+            **cw.curve_measures(text, specs[h]["material"]["density"], R),
+        })
+    return sorted(rows, key=lambda r: r["seed"])
+
+
+def ms(vals, fmt):
+    if len(vals) == 1:
+        return fmt.format(vals[0])
+    return (fmt + " ± " + fmt).format(statistics.mean(vals), statistics.stdev(vals))
+
+
+def main():
+    front, poured = front_rows(), poured_rows()
+    lines = [
+        "| bed | n | interior φ | k (fit) | k_win (x 1.0–2.5) | F_deep (N, h 20–25 mm) | "
+        + " | ".join(f"F_bottom h {lo * 1e3:.0f}–{hi * 1e3:.0f} mm (N)" for lo, hi in cw.BANDS) + " |",
+        "|---" * (6 + len(cw.BANDS)) + "|",
+    ]
+    for name, rows in [("poured", poured), ("front", front)]:
+        if not rows:
+            continue
+        lines.append(
+            f"| {name} (seeds {', '.join(str(r['seed']) for r in rows)}) | {len(rows)} | "
+            f"{ms([r['phi'] for r in rows], '{:.4f}')} | {ms([r['k'] for r in rows], '{:.2f}')} | "
+            f"{ms([r['k_win'] for r in rows], '{:.2f}')} | {ms([r['f_deep_n'] for r in rows], '{:.3f}')} | "
+            + " | ".join(ms([r["bands"][b] for r in rows], "{:.3f}") for b in range(len(cw.BANDS)))
+            + " |"
+        )
+    if front and poured:
+        lines.append("")
+        for key, label in [("f_deep_n", "F_deep"), ("k_win", "k_win"), ("k", "k (fit)"), ("phi", "interior φ")]:
+            a, b = [r[key] for r in front], [r[key] for r in poured]
+            rel = statistics.mean(a) / statistics.mean(b) - 1
+            test = cw.welch(a, b)
+            tail = f" (Welch t {test[0]:+.2f}, {test[1]:.1f} d.f., p {test[2]:.2g})" if test else ""
+            lines.append(f"- {label}: front {rel * 100:+.1f}% against poured{tail}")
+        lines.append("")
+        lines.append("Per run:")
+        lines.append("")
+        lines.append("| bed | seed | interior φ | k (fit) | k_win | F_deep (N) |")
+        lines.append("|---|---|---|---|---|---|")
+        for name, rows in [("poured", poured), ("front", front)]:
+            for r in rows:
+                lines.append(f"| {name} | {r['seed']} | {r['phi']:.4f} | {r['k']:.2f} | "
+                             f"{r['k_win']:.2f} | {r['f_deep_n']:.3f} |")
+    text = "\n".join(lines) + "\n"
+    open(os.path.join(HERE, "README-table.md"), "w").write(text)
+    print(text, end="")
+
+
+if __name__ == "__main__":
+    main()
