@@ -76,8 +76,8 @@ def main():
         # sentences end at a full stop followed by a space (decimals have none)
         kept = []
         for sentence in re.split(r"(?<=\.)\s+", body):
-            if sentence.startswith((MARK, "Estimate:", "Memory ~")):
-                continue  # this script's last sentence, the old hand-written recipe
+            if sentence.startswith((MARK, "With [replicates]", "With [refine]", "Estimate:", "Memory ~")):
+                continue  # this script's last sentences, the old hand-written recipe
             if re.search(r"particle-steps|hours on|minutes on|minutes for", sentence):
                 # "N runs (...): about X particle-steps, about Y hours ..." keeps "N runs (...)."
                 sentence = re.sub(r":\s*(?:grains|about|~)\b.*$", ".", sentence)

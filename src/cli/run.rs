@@ -261,7 +261,7 @@ impl Lateral {
 }
 
 /// The standard bench bed (`jobs/bench.toml`, the bed LIGGGHTS is timed on in
-/// `benches/vs_liggghts.sh`): 80 × 80 mm box, fill 53.5 mm,
+/// `benches/vs_liggghts.sh`): 80 × 80 mm box, fill 60 mm,
 /// Table 1 material; a wider box of the same kind for `grains`.
 fn bench_spec(grains: Option<usize>) -> Result<RunSpec> {
     let base = RunSpec::from_toml(include_str!("../../jobs/bench.toml"))?;
