@@ -72,9 +72,10 @@ pub struct RawBed {
     /// dilute random arrangement and settled under gravity with friction on from the start,
     /// as LIGGGHTS `insert/pack` and a settle), "front" (placed geometrically by the
     /// advancing front, each grain touching three placed objects, past the fill height and
-    /// cut back to it, then settled with friction on, the bed's bounce on the floor damped in
-    /// the first 4,000 steps of each placement) or "dense" (settled frictionless, the
-    /// spec's friction switched on at rest: the densest random packing, φ ≈ 0.64).
+    /// cut back to it, then settled with friction on and a longer time step, the bed's bounce
+    /// on the floor damped in the first 45 ms of each placement) or "dense" (settled
+    /// frictionless, the spec's friction switched on at rest: the densest random packing,
+    /// φ ≈ 0.64).
     pub preparation: String,
     /// Friction coefficient grain–grain and grain–wall during a poured preparation,
     /// dimensionless (default: the spec's `material.friction_pp` and `material.friction_pw`);

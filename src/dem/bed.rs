@@ -24,7 +24,8 @@
 //! geometrically to [`FRONT_MARGIN`] above the fill height and the placement is cut back to
 //! its longest prefix (in placement order, so every kept grain keeps its supports) whose
 //! mean column top is the fill height, and settled under gravity like a pour, except that
-//! its first [`BOUNCE_DAMPING_STEPS`] steps damp the bed's bounce on the floor. Placed with
+//! it settles with a longer time step ([`front_settle_step`]) and its first
+//! [`BOUNCE_DAMPING_TIME_WINDOW`] damps the bed's bounce on the floor. Placed with
 //! no overlaps, the bed drops by its elastic sag and bounces as a whole (about 65 Hz in a
 //! 60 mm bed), and nothing but the contacts damps that. Every 10 steps, each horizontal slab
 //! of thickness d_max loses the share 1 − exp(−10 Δt / τ), τ = [`BOUNCE_DAMPING_TIME`], of
@@ -37,6 +38,19 @@
 //! Relative motion within a slab (a grain rolling on, a contact's sliding) keeps its
 //! velocity. Rest is only checked once the damping has ended, with the spec's laws alone.
 //!
+//! The front's settle step is 0.6 Rayleigh times (3 Δt at the spec's default
+//! `solver.time_step_factor` 0.2), shortened for deeper and softer beds, whose deepest
+//! contacts are stiffer against the Rayleigh time (a Hertz contact under the pressure p
+//! rings at ω ∝ (p / E)^(1/6) / t_R, p ≈ φ ρ g H):
+//!
+//! ```text
+//!   Δt_settle = max(Δt, 0.6 t_R min(1, ((0.060 m / H) (E / E₁) (ρ₁ / ρ))^(1/6)))
+//! ```
+//!
+//! with Table 1's E₁ = 48.8 MPa and ρ₁ = 1500 kg/m³, so that the bottom of any bed has the
+//! margin the 60 mm Table 1 beds have (they heat at 0.8 t_R). A bed at rest is at rest at
+//! any step, so the settled bed is handed over with the spec's Δt.
+//!
 //! The solid fraction reported is measured in the interior (one d_max away from walls, floor
 //! and surface), so wall layering does not bias it; the report also gives the fill height and
 //! the share of the weight that the side walls carry (Janssen).
@@ -48,7 +62,7 @@ use super::neighbors::{Period, Wall};
 use super::packing::Packing;
 use super::vec3::Vec3;
 use super::world::World;
-use super::{laws, solver_version, time_step, GRAVITY};
+use super::{critical_time_step, laws, solver_version, time_step, GRAVITY};
 use crate::spec::{sha256_hex, Friction, Lateral, PackingMode, Preparation, RunSpec};
 use serde::{Deserialize, Serialize};
 
@@ -63,21 +77,41 @@ pub const FILL_TOLERANCE: f64 = 0.02;
 pub const FRONT_MARGIN: f64 = 3.0;
 /// Steps between two rest checks.
 const CHECK_EVERY: u64 = 1000;
-/// Steps at the start of each advancing-front placement's settle during which the bed's
-/// bounce is damped: about two bounce periods of a 60 mm bed (30 ms at the paper's Δt).
-/// Taller beds bounce more slowly, so the window covers less of their bounce; the rest
-/// check after it decides either way.
-pub const BOUNCE_DAMPING_STEPS: u64 = 4000;
+/// Simulated time at the start of each advancing-front placement's settle during which the
+/// bed's bounce is damped, s: about two bounce periods of a 60 mm bed. Rounded up to whole
+/// check intervals of the settle's step ([`bounce_damping_steps`]: 4,000 steps of the
+/// spec's default Δt, 2,000 of the front's settle step). Taller beds bounce more slowly, so
+/// the window covers less of their bounce; the rest check after it decides either way.
+pub const BOUNCE_DAMPING_TIME_WINDOW: f64 = 0.030;
+/// The front's settle step in Rayleigh times, for a 60 mm bed of Table 1's material.
+pub const FRONT_SETTLE_STEP: f64 = 0.6;
 /// Time constant of the bounce damping, s: a damping ratio 1 / (2 ω τ) ≈ 0.6 for the 60 mm
 /// bed's bounce (ω ≈ 400 rad/s).
 pub const BOUNCE_DAMPING_TIME: f64 = 2e-3;
 /// Steps between two applications of the bounce damping.
 const BOUNCE_DAMPING_EVERY: u64 = 10;
-// the damping window is whole check intervals of whole damping intervals
-const _: () = assert!(
-    BOUNCE_DAMPING_STEPS.is_multiple_of(CHECK_EVERY)
-        && CHECK_EVERY.is_multiple_of(BOUNCE_DAMPING_EVERY)
-);
+// check intervals (and so the damping window) are whole damping intervals
+const _: () = assert!(CHECK_EVERY.is_multiple_of(BOUNCE_DAMPING_EVERY));
+
+/// Steps of the bounce damping at the time step `dt` (s): [`BOUNCE_DAMPING_TIME_WINDOW`]
+/// rounded up to whole check intervals.
+pub fn bounce_damping_steps(dt: f64) -> u64 {
+    let steps = (BOUNCE_DAMPING_TIME_WINDOW / dt).ceil() as u64;
+    steps.div_ceil(CHECK_EVERY).max(1) * CHECK_EVERY
+}
+
+/// The time step an advancing-front bed settles with, s (module notes): [`FRONT_SETTLE_STEP`]
+/// Rayleigh times, shortened as (H E^-1 ρ)^(-1/6) from a 60 mm bed of Table 1's material,
+/// and never below the spec's own step.
+pub fn front_settle_step(spec: &RunSpec) -> f64 {
+    let table1 = crate::spec::RawMaterial::default();
+    let m = &spec.material;
+    let stiffer = (0.060 / spec.bed.height)
+        * (m.youngs_modulus / table1.youngs_modulus)
+        * (table1.density / m.density);
+    let scale = stiffer.powf(1.0 / 6.0).min(1.0);
+    time_step(spec).max(FRONT_SETTLE_STEP * scale * critical_time_step(spec))
+}
 /// E_kin / E_pot that ends the preparation-friction phase when the spec's friction follows.
 const PHASE1_REST: f64 = 1e-4;
 /// E_kin / E_pot at which the bed counts as at rest.
@@ -113,7 +147,8 @@ pub struct BedReport {
     /// Vertical force on the side walls over the grains' weight: the share of the weight the
     /// walls carry by friction (Janssen); the floor carries the rest.
     pub wall_weight_share: f64,
-    /// Steps the preparation took (all pours).
+    /// Steps the preparation took (all pours), of the preparation's own step (the front's
+    /// settle step for front beds, `bed::front_settle_step`).
     pub settle_steps: u64,
     /// How many times the bed was poured (or placed by the front) to reach its fill height.
     pub pours: u32,
@@ -617,14 +652,15 @@ pub fn container(spec: &RunSpec) -> (Vec<Wall>, Option<Period>) {
     }
 }
 
-fn new_world(spec: &RunSpec, grains: Grains, laws: Laws) -> World {
+/// The spec's container holding `grains`, stepped with `dt` (s).
+fn new_world(spec: &RunSpec, grains: Grains, laws: Laws, dt: f64) -> World {
     let (walls, period) = container(spec);
     World::with_period(
         grains,
         walls,
         period,
         Vec3::new(0.0, 0.0, -GRAVITY),
-        time_step(spec),
+        dt,
         laws,
         spec.solver.skin,
     )
@@ -651,7 +687,16 @@ impl BedBuilder {
             None => poured_grains(spec, grain_count(spec)),
         };
         let count = grains.len();
-        let world = new_world(spec, grains, with_friction(laws, friction_pp, friction_pw));
+        let dt = match front_height {
+            Some(_) => front_settle_step(spec),
+            None => time_step(spec),
+        };
+        let world = new_world(
+            spec,
+            grains,
+            with_friction(laws, friction_pp, friction_pw),
+            dt,
+        );
         Self::start(
             spec,
             world,
@@ -674,7 +719,12 @@ impl BedBuilder {
             Preparation::Packing { mode, .. } => *mode,
             Preparation::Poured { .. } => PackingMode::Settle,
         };
-        let world = new_world(spec, packing_grains(spec, packing), laws(spec));
+        let world = new_world(
+            spec,
+            packing_grains(spec, packing),
+            laws(spec),
+            time_step(spec),
+        );
         let cap = match mode {
             PackingMode::Settle => MAX_PHASE_TIME,
             PackingMode::Check => MAX_CHECK_TIME,
@@ -779,7 +829,7 @@ impl BedBuilder {
     }
 
     /// Whether the next check interval damps the bounce: the first
-    /// [`BOUNCE_DAMPING_STEPS`] of each placement by the advancing front.
+    /// [`bounce_damping_steps`] of each placement by the advancing front.
     fn damps_bounce(&self) -> bool {
         matches!(
             self.source,
@@ -787,7 +837,7 @@ impl BedBuilder {
                 front_height: Some(_),
                 ..
             }
-        ) && self.world.steps < BOUNCE_DAMPING_STEPS
+        ) && self.world.steps < bounce_damping_steps(self.world.dt)
     }
 
     /// Whether the preparation friction differs from the spec's (two phases).
@@ -875,10 +925,12 @@ impl BedBuilder {
                         }
                     };
                     *count = grains.len();
+                    let dt = self.world.dt;
                     self.world = new_world(
                         spec,
                         grains,
                         with_friction(self.laws, *friction_pp, *friction_pw),
+                        dt,
                     );
                     self.phase = Phase::Preparation;
                     self.phase_steps = 0;
@@ -904,8 +956,10 @@ impl BedBuilder {
         self.finish()
     }
 
-    /// The settled bed (call when [`BedBuilder::advance`] returned [`Phase::Done`]).
-    pub fn finish(self) -> Bed {
+    /// The settled bed (call when [`BedBuilder::advance`] returned [`Phase::Done`]), handed
+    /// over with the spec's time step (a front bed settles with a longer one).
+    pub fn finish(mut self) -> Bed {
+        self.world.set_time_step(time_step(&self.spec));
         // with periodic sides, measured with every grain in the box
         let in_box = self.world.period.map(|_| self.world.grains_in_box());
         let g = in_box.as_ref().unwrap_or(&self.world.grains);
@@ -1223,7 +1277,41 @@ mod tests {
                 "{lateral}: phi {}",
                 r.solid_fraction
             );
+            // settled with 3 Δt, handed over with the spec's Δt
+            let ratio = front_settle_step(&spec) / time_step(&spec);
+            assert!((ratio - 3.0).abs() < 1e-12, "{ratio}");
+            assert_eq!(bed.world.dt, time_step(&spec));
         }
+    }
+
+    /// The front's settle step is 0.6 Rayleigh times at 60 mm of Table 1's material (and in
+    /// shallower beds), shorter as (H E^-1 ρ)^(1/6) grows, never below the spec's own step;
+    /// the bounce damping's window is the same 30 ms at either step, in whole checks.
+    #[test]
+    fn the_front_settle_step_shortens_in_deep_and_soft_beds() {
+        let spec = |height: f64, youngs_modulus: f64| {
+            RunSpec::from_toml(&format!(
+                "[bed]\nwidth = 0.08\nlength = 0.08\nheight = {height}\npreparation = \"front\"\n\
+                 [material]\nyoungs_modulus = {youngs_modulus}\n\
+                 [intruder]\nradius = 0.01\nheight = 0.025\n"
+            ))
+            .unwrap()
+        };
+        let in_rayleigh_times = |s: &RunSpec| front_settle_step(s) / critical_time_step(s);
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(in_rayleigh_times(&spec(0.060, 48.8e6)), 0.6));
+        assert!(close(in_rayleigh_times(&spec(0.040, 48.8e6)), 0.6));
+        // the paper's 200 mm bed
+        let deep = in_rayleigh_times(&spec(0.200, 48.8e6));
+        assert!(close(deep, 0.6 * 0.3f64.powf(1.0 / 6.0)), "{deep}");
+        // 64 times softer: (1/64)^(1/6) = 1/2
+        assert!(close(in_rayleigh_times(&spec(0.060, 48.8e6 / 64.0)), 0.3));
+        // so soft that the spec's own 0.2 Rayleigh times is longer
+        let soft = spec(0.060, 48.8e3);
+        assert_eq!(front_settle_step(&soft), time_step(&soft));
+        let bench = spec(0.060, 48.8e6);
+        assert_eq!(bounce_damping_steps(time_step(&bench)), 4000);
+        assert_eq!(bounce_damping_steps(front_settle_step(&bench)), 2000);
     }
 
     /// The bounce damping takes each slab's mean vertical velocity out (share 1) or a part
@@ -1263,6 +1351,8 @@ mod tests {
         let mut b = BedBuilder::new(&spec);
         b.world = settled.world.clone();
         b.world.steps = 0;
+        // as a front bed settles: with the front's step (2,000 damped steps)
+        b.world.set_time_step(front_settle_step(&spec));
         b
     }
 
@@ -1282,7 +1372,8 @@ mod tests {
         };
         // at rest at every check, damped or not
         assert!(checks.iter().all(|&(_, r)| r < REST), "{checks:?}");
-        assert_eq!(last, BOUNCE_DAMPING_STEPS + CHECK_EVERY, "{checks:?}");
+        let damped = bounce_damping_steps(b.world.dt);
+        assert_eq!(last, damped + CHECK_EVERY, "{checks:?}");
         assert!(b.finish().report.at_rest);
     }
 
@@ -1293,7 +1384,7 @@ mod tests {
     fn the_preparation_friction_lasts_through_the_bounce_damping() {
         let mut b = front_builder_on_a_bed_at_rest(Some(0.1));
         assert!(b.two_phase());
-        while b.world.steps < BOUNCE_DAMPING_STEPS {
+        while b.world.steps < bounce_damping_steps(b.world.dt) {
             assert_eq!(b.advance(), Phase::Preparation);
             assert!(b.ke_over_pe() < PHASE1_REST, "{}", b.ke_over_pe());
         }

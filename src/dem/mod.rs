@@ -39,8 +39,9 @@ pub const SOLVER_VERSION: &str = "demsweep-dem-6";
 /// alters only front beds bumps this one, so that the cached results of poured beds stay
 /// valid. Revision 2 (2026-12-18): the placement is cut back to the fill height instead of
 /// being placed a second time. Revision 3 (2026-12-18): the settle's first steps damp the
-/// bed's bounce on the floor (`bed::damp_slab_bounce`).
-pub const FRONT_SOLVER_VERSION: &str = "demsweep-dem-6+front-3";
+/// bed's bounce on the floor (`bed::damp_slab_bounce`). Revision 4 (2026-12-18): the settle
+/// steps with 0.6 Rayleigh times, shortened for deep and soft beds (`bed::front_settle_step`).
+pub const FRONT_SOLVER_VERSION: &str = "demsweep-dem-6+front-4";
 
 /// Every solver version this build runs (what a worker names when it claims), owned.
 pub fn solver_versions() -> Vec<String> {
@@ -102,6 +103,11 @@ pub struct RunCost {
 /// beds take longer, as the fall: × sqrt(H / 60 mm). An estimate for plans, not a bound.
 pub const SETTLE_TIME_AT_60_MM_S: f64 = 0.402;
 
+/// Simulated time a bed placed by the advancing front takes to come to rest, s, at 60 mm:
+/// 6,000 steps of its settle step, 3 × 7.59 µs (the bench box with walls, revision 4;
+/// periodic sides took 4,000). Scaled with the height as [`SETTLE_TIME_AT_60_MM_S`].
+pub const FRONT_SETTLE_TIME_AT_60_MM_S: f64 = 0.1366;
+
 /// The cost of a spec's run ([`RunCost`]).
 pub fn run_cost(spec: &RunSpec) -> RunCost {
     let b = &spec.bed;
@@ -124,7 +130,13 @@ pub fn run_cost(spec: &RunSpec) -> RunCost {
         penetration_steps: steps,
         particle_steps: grains * steps,
         memory_bytes: grains * BYTES_PER_GRAIN,
-        settle_steps: SETTLE_TIME_AT_60_MM_S * (b.height / 0.060).sqrt() / dt,
+        settle_steps: match &b.preparation {
+            crate::spec::Preparation::Poured { front: true, .. } => {
+                FRONT_SETTLE_TIME_AT_60_MM_S * (b.height / 0.060).sqrt()
+                    / bed::front_settle_step(spec)
+            }
+            _ => SETTLE_TIME_AT_60_MM_S * (b.height / 0.060).sqrt() / dt,
+        },
     }
 }
 
@@ -164,6 +176,21 @@ pub fn laws(spec: &RunSpec) -> Laws {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Plans count a front bed's settle at its own step: 6,000 steps at 60 mm against a
+    /// pour's 53,000.
+    #[test]
+    fn a_front_bed_is_planned_at_its_own_settle() {
+        let bench = "[bed]\nwidth = 0.08\nlength = 0.08\nheight = 0.06\n[intruder]\nradius = 0.01\nheight = 0.025\n";
+        let front = bench.replace(
+            "height = 0.06\n",
+            "height = 0.06\npreparation = \"front\"\n",
+        );
+        let poured = run_cost(&RunSpec::from_toml(bench).unwrap()).settle_steps;
+        let front = run_cost(&RunSpec::from_toml(&front).unwrap()).settle_steps;
+        assert!((poured - 53_000.0).abs() < 100.0, "{poured}");
+        assert!((front - 6_000.0).abs() < 10.0, "{front}");
+    }
 
     #[test]
     fn paper_time_step_is_7_6_microseconds() {

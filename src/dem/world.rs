@@ -171,6 +171,13 @@ impl World {
         self.laws = laws;
     }
 
+    /// Replaces the time step (s) from the next step on. The contact springs hold
+    /// displacements, not rates, so a world at rest stays at rest; a moving one changes its
+    /// trajectory, so this is for handing over a settled bed.
+    pub fn set_time_step(&mut self, dt: f64) {
+        self.dt = dt;
+    }
+
     /// Re-creates the scratch buffers after deserialisation.
     pub fn restore_scratch(&mut self) {
         self.pairs
