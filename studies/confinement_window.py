@@ -65,9 +65,9 @@ def load(path):
     return con
 
 
-def main():
-    here = os.path.dirname(os.path.abspath(__file__))
-    path = sys.argv[1] if len(sys.argv) > 1 else os.path.join(here, "confinement", "results.sql")
+def finished(path):
+    """(spec, metrics, fit, curve CSV) of every finished result in `path` (results.sql with
+    specs.json beside it, or a study database), spec, metrics and fit parsed."""
     con = load(path)
     if path.endswith(".db"):
         # run_specs since migration 0005, runs.spec_json before it
@@ -76,13 +76,25 @@ def main():
         specs = {h: json.loads(t) for h, t in con.execute(f"SELECT spec_hash, spec_json FROM {table}")}
     else:
         specs = json.load(open(os.path.join(os.path.dirname(path), "specs.json")))
-    rows = []
     for h, metrics, fit, text in con.execute(
         "SELECT r.spec_hash, r.metrics_json, r.fit_json, c.csv FROM results r "
         "JOIN curves c ON c.result_id = r.id"
     ):
-        m, f = json.loads(metrics), json.loads(fit)
-        spec = specs[h]
+        yield specs[h], json.loads(metrics), json.loads(fit), text
+
+
+def mean_sd(vals, fmt):
+    """`vals` as "mean ± s.d." in the format `fmt`, or the one value."""
+    if len(vals) == 1:
+        return fmt.format(vals[0])
+    return (fmt + " ± " + fmt).format(statistics.mean(vals), statistics.stdev(vals))
+
+
+def main():
+    here = os.path.dirname(os.path.abspath(__file__))
+    path = sys.argv[1] if len(sys.argv) > 1 else os.path.join(here, "confinement", "results.sql")
+    rows = []
+    for spec, m, f, text in finished(path):
         bed, intr, mat = spec["bed"], spec["intruder"], spec["material"]
         r = intr["radius"]
         if intr.get("shape", "cylinder") != "cylinder" or abs(r - 0.010) > 1e-9:
@@ -122,16 +134,11 @@ def main():
         "|---|---|---|---|---|---|---|---|---|",
     ]
 
-    def ms(vals, fmt):
-        if len(vals) == 1:
-            return fmt.format(vals[0])
-        return (fmt + " ± " + fmt).format(statistics.mean(vals), statistics.stdev(vals))
-
     for (h, lat, wid), g in sorted(groups.items()):
         lines.append(
             f"| {h * 1e3:.0f} | {lat} | {wid * 1e3:.0f} | {wid / 0.010:.0f} | {len(g)} | "
-            f"{ms([r['k'] for r in g], '{:.2f}')} | {ms([r['k_win'] for r in g], '{:.2f}')} | "
-            f"{ms([r['f_deep_n'] for r in g], '{:.3f}')} | {sum(1 for r in g if r['at_bound'])}/{len(g)} |"
+            f"{mean_sd([r['k'] for r in g], '{:.2f}')} | {mean_sd([r['k_win'] for r in g], '{:.2f}')} | "
+            f"{mean_sd([r['f_deep_n'] for r in g], '{:.3f}')} | {sum(1 for r in g if r['at_bound'])}/{len(g)} |"
         )
     open(os.path.join(out, "window.md"), "w").write("\n".join(lines) + "\n")
     print("\n".join(lines))

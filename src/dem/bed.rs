@@ -112,6 +112,15 @@ pub fn front_settle_step(spec: &RunSpec) -> f64 {
     let scale = stiffer.powf(1.0 / 6.0).min(1.0);
     time_step(spec).max(FRONT_SETTLE_STEP * scale * critical_time_step(spec))
 }
+
+/// The time step the spec's bed settles with, s: [`front_settle_step`] for the advancing
+/// front, the spec's own for every other preparation.
+pub fn settle_step(spec: &RunSpec) -> f64 {
+    match spec.bed.preparation {
+        Preparation::Poured { front: true, .. } => front_settle_step(spec),
+        _ => time_step(spec),
+    }
+}
 /// E_kin / E_pot that ends the preparation-friction phase when the spec's friction follows.
 const PHASE1_REST: f64 = 1e-4;
 /// E_kin / E_pot at which the bed counts as at rest.
@@ -162,7 +171,8 @@ pub struct BedReport {
     pub max_displacement_m: Option<f64>,
 }
 
-/// A settled bed: the whole solver state (contact history included) and its report.
+/// A settled bed: the whole solver state (contact history included), stepped with the spec's
+/// time step whatever it settled with ([`BedBuilder::finish`]), and its report.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Bed {
     pub world: World,
@@ -687,15 +697,11 @@ impl BedBuilder {
             None => poured_grains(spec, grain_count(spec)),
         };
         let count = grains.len();
-        let dt = match front_height {
-            Some(_) => front_settle_step(spec),
-            None => time_step(spec),
-        };
         let world = new_world(
             spec,
             grains,
             with_friction(laws, friction_pp, friction_pw),
-            dt,
+            settle_step(spec),
         );
         Self::start(
             spec,
@@ -925,12 +931,11 @@ impl BedBuilder {
                         }
                     };
                     *count = grains.len();
-                    let dt = self.world.dt;
                     self.world = new_world(
                         spec,
                         grains,
                         with_friction(self.laws, *friction_pp, *friction_pw),
-                        dt,
+                        settle_step(spec),
                     );
                     self.phase = Phase::Preparation;
                     self.phase_steps = 0;

@@ -118,6 +118,10 @@ pub fn run_cost(spec: &RunSpec) -> RunCost {
     };
     let grains = bed::fill_fraction(mu) * b.width * b.length * b.height / b.mean_grain_volume();
     let dt = time_step(spec);
+    let settle_time = match b.preparation {
+        crate::spec::Preparation::Poured { front: true, .. } => FRONT_SETTLE_TIME_AT_60_MM_S,
+        _ => SETTLE_TIME_AT_60_MM_S,
+    };
     let steps = (spec.intruder.height + b.d_max) / (spec.intruder.velocity * dt);
     let steps = if steps.is_finite() {
         steps
@@ -130,13 +134,7 @@ pub fn run_cost(spec: &RunSpec) -> RunCost {
         penetration_steps: steps,
         particle_steps: grains * steps,
         memory_bytes: grains * BYTES_PER_GRAIN,
-        settle_steps: match &b.preparation {
-            crate::spec::Preparation::Poured { front: true, .. } => {
-                FRONT_SETTLE_TIME_AT_60_MM_S * (b.height / 0.060).sqrt()
-                    / bed::front_settle_step(spec)
-            }
-            _ => SETTLE_TIME_AT_60_MM_S * (b.height / 0.060).sqrt() / dt,
-        },
+        settle_steps: settle_time * (b.height / 0.060).sqrt() / bed::settle_step(spec),
     }
 }
 

@@ -142,8 +142,6 @@ impl Penetration {
             bottom_z: surface_z + d_max,
         };
         world.set_laws(laws(spec));
-        // the spec's step, whatever the bed settled with
-        world.set_time_step(dt);
         world.set_intruder(Some(intruder));
         let travel_per_step = spec.intruder.velocity * dt;
         let steps_total = ((spec.intruder.height + d_max) / travel_per_step).ceil() as u64;

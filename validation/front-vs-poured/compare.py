@@ -46,32 +46,20 @@ def front_rows():
 
 def poured_rows():
     path = os.path.join(HERE, "..", "..", "studies", "confinement", "results.sql")
-    con = cw.load(path)
-    specs = json.load(open(os.path.join(os.path.dirname(path), "specs.json")))
     rows = []
-    for h, metrics, fit, text in con.execute(
-        "SELECT r.spec_hash, r.metrics_json, r.fit_json, c.csv FROM results r "
-        "JOIN curves c ON c.result_id = r.id"
-    ):
-        bed = specs[h]["bed"]
+    for spec, m, f, text in cw.finished(path):
+        bed = spec["bed"]
         if (bed["width"], bed["height"], bed.get("lateral", "walls")) != (WIDTH, HEIGHT, LATERAL):
             continue
-        if specs[h]["intruder"]["radius"] != R:
+        if spec["intruder"]["radius"] != R:
             continue
-        m, f = json.loads(metrics), json.loads(fit)
         rows.append({
             "seed": bed["seed"],
             "phi": m["bed"]["solid_fraction"],
             "k": f.get("slope"),
-            **cw.curve_measures(text, specs[h]["material"]["density"], R),
+            **cw.curve_measures(text, spec["material"]["density"], R),
         })
     return sorted(rows, key=lambda r: r["seed"])
-
-
-def ms(vals, fmt):
-    if len(vals) == 1:
-        return fmt.format(vals[0])
-    return (fmt + " ± " + fmt).format(statistics.mean(vals), statistics.stdev(vals))
 
 
 def main():
@@ -86,9 +74,9 @@ def main():
             continue
         lines.append(
             f"| {name} (seeds {', '.join(str(r['seed']) for r in rows)}) | {len(rows)} | "
-            f"{ms([r['phi'] for r in rows], '{:.4f}')} | {ms([r['k'] for r in rows], '{:.2f}')} | "
-            f"{ms([r['k_win'] for r in rows], '{:.2f}')} | {ms([r['f_deep_n'] for r in rows], '{:.3f}')} | "
-            + " | ".join(ms([r["bands"][b] for r in rows], "{:.3f}") for b in range(len(cw.BANDS)))
+            f"{cw.mean_sd([r['phi'] for r in rows], '{:.4f}')} | {cw.mean_sd([r['k'] for r in rows], '{:.2f}')} | "
+            f"{cw.mean_sd([r['k_win'] for r in rows], '{:.2f}')} | {cw.mean_sd([r['f_deep_n'] for r in rows], '{:.3f}')} | "
+            + " | ".join(cw.mean_sd([r["bands"][b] for r in rows], "{:.3f}") for b in range(len(cw.BANDS)))
             + " |"
         )
     if front and poured:
