@@ -8,12 +8,26 @@
 # hash and solver version) and only the rest is simulated. `work` snapshots after every
 # finished run.
 #
+# A study's results are those of one solver version, and the cache answers a run only for
+# the same version: a study whose results a later solver would compute otherwise (a bump of
+# the version of its beds) names the commit of its solver in $DIR/solver.commit, and its
+# binary is built from that commit (a git worktree in target/studies/COMMIT, built once into
+# target/studies/build-COMMIT, about 4 minutes cold).
+#
 # The caller sets DIR (the study's folder) and PORT, and may set DS=/path/to/demsweep
-# (default target/release/demsweep, built unless NO_BUILD is set). Each run's bed is cached
-# in $DEMSWEEP_BED_CACHE (default $DIR/beds).
+# (default: the study's pinned solver, else target/release/demsweep, built unless NO_BUILD
+# is set). Each run's bed is cached in $DEMSWEEP_BED_CACHE (default $DIR/beds).
 set -euo pipefail
+if [ -z "${DS:-}" ] && [ -f "$DIR/solver.commit" ]; then
+  commit=$(cat "$DIR/solver.commit")
+  tree=target/studies/$commit
+  [ -d "$tree" ] || git worktree add --detach "$tree" "$commit" > /dev/null
+  DS=target/studies/build-$commit/release/demsweep
+  [ -n "${NO_BUILD:-}" ] || cargo build --release -q --manifest-path "$tree/Cargo.toml" \
+    --target-dir "target/studies/build-$commit"
+fi
 DS=${DS:-target/release/demsweep}
-[ -n "${NO_BUILD:-}" ] || cargo build --release -q
+[ -n "${NO_BUILD:-}" ] || [ "$DS" != target/release/demsweep ] || cargo build --release -q
 mkdir -p "$DIR"
 export DEMSWEEP_BED_CACHE=${DEMSWEEP_BED_CACHE:-$PWD/$DIR/beds}
 DB=$DIR/study.db
@@ -81,7 +95,13 @@ table = "run_specs" if con.execute(
     "SELECT 1 FROM sqlite_master WHERE name = 'run_specs'").fetchone() else "runs"
 specs = {h: json.loads(t) for h, t in con.execute(
     f"SELECT DISTINCT r.spec_hash, r.spec_json FROM {table} r JOIN results s ON s.spec_hash = r.spec_hash")}
-json.dump(specs, open(os.path.join(os.path.dirname(sys.argv[2]), "specs.json"), "w"), indent=1, sort_keys=True)
+# the specs of results that were loaded from results.sql but not submitted to this database
+# (another job of the study) are kept from the file's last version
+path = os.path.join(os.path.dirname(sys.argv[2]), "specs.json")
+hashes = {h for (h,) in con.execute("SELECT spec_hash FROM results")}
+if os.path.exists(path):
+    specs = {**{h: s for h, s in json.load(open(path)).items() if h in hashes}, **specs}
+json.dump(specs, open(path, "w"), indent=1, sort_keys=True)
 n = con.execute("SELECT count(*) FROM results").fetchone()[0]
 print(f"{sys.argv[2]}: {n} results")
 PY

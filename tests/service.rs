@@ -823,7 +823,12 @@ fn runs_queued_for_another_solver_wait_for_a_worker_of_it() {
         "the server names the stranded runs at start: {log}"
     );
     let health = srv.get("/healthz");
-    let ours = json!([health["solver_version"], health["front_solver_version"]]);
+    let ours = health["solver_versions"].clone();
+    assert_eq!(
+        ours.as_array().map(Vec::len),
+        Some(4),
+        "walls and periodic, poured and front: {health}"
+    );
     let (code, _) = srv.post(
         "/api/v1/leases",
         &srv.work,

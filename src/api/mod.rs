@@ -600,6 +600,7 @@ async fn healthz(State(st): State<AppState>) -> ApiResult<Json<Health>> {
         status: "ok".into(),
         solver_version: crate::dem::SOLVER_VERSION.into(),
         front_solver_version: crate::dem::FRONT_SOLVER_VERSION.into(),
+        solver_versions: crate::dem::solver_versions(),
     }))
 }
 

@@ -1452,17 +1452,36 @@ mod tests {
         assert_eq!(prefix_under(&pos, &radius, 1.0, 0.5), 0);
     }
 
-    /// Front beds carry the front's revision, every other bed the solver's own version, so
-    /// that revising the front leaves the cached results of poured beds valid.
+    /// Front beds carry the front's revision and periodic beds the periodic sides', every
+    /// other bed the solver's own version, so that revising the front or the periodic sides
+    /// leaves the cached results of walled poured beds valid.
     #[test]
     fn only_front_beds_carry_the_front_revision() {
         let poured = crate::dem::testbed::small_spec();
         let front = poured
             .with_raw(|r| r.bed.preparation = "front".into())
             .unwrap();
-        use crate::dem::{FRONT_SOLVER_VERSION, SOLVER_VERSION};
+        let periodic = |s: &RunSpec| s.with_raw(|r| r.bed.lateral = "periodic".into()).unwrap();
+        use crate::dem::{
+            FRONT_PERIODIC_SOLVER_VERSION, FRONT_SOLVER_VERSION, PERIODIC_REVISION,
+            PERIODIC_SOLVER_VERSION, SOLVER_VERSION,
+        };
         assert_eq!(solver_version(&poured), SOLVER_VERSION);
         assert_eq!(solver_version(&front), FRONT_SOLVER_VERSION);
+        assert_eq!(solver_version(&periodic(&poured)), PERIODIC_SOLVER_VERSION);
+        assert_eq!(
+            solver_version(&periodic(&front)),
+            FRONT_PERIODIC_SOLVER_VERSION
+        );
+        assert_eq!(
+            PERIODIC_SOLVER_VERSION,
+            format!("{SOLVER_VERSION}{PERIODIC_REVISION}")
+        );
+        assert_eq!(
+            FRONT_PERIODIC_SOLVER_VERSION,
+            format!("{FRONT_SOLVER_VERSION}{PERIODIC_REVISION}")
+        );
+        assert_eq!(crate::dem::solver_versions().len(), 4);
         // a poured bed's key is what it was before the front had a revision of its own; a
         // front bed's is not
         assert_eq!(

@@ -43,18 +43,47 @@ pub const SOLVER_VERSION: &str = "demsweep-dem-6";
 /// steps with 0.6 Rayleigh times, shortened for deep and soft beds (`bed::front_settle_step`).
 pub const FRONT_SOLVER_VERSION: &str = "demsweep-dem-6+front-4";
 
+/// The revision of the periodic sides, appended to the version of a periodic spec's curve:
+/// a change that alters only periodic beds bumps this one, so that the cached results of
+/// walled beds stay valid. Revision 2 (2026-12-20): the cell grid numbers its wrapped axes
+/// folded and orders its axes as without periods (`neighbors::Grid`), which changes the
+/// grains' order in memory and with it the order of every force sum (revision 1 had the
+/// vertical axis slowest).
+pub const PERIODIC_REVISION: &str = "+periodic-2";
+
+/// [`SOLVER_VERSION`] for beds with periodic sides.
+/// (written out: [`PERIODIC_REVISION`] appended, tested).
+pub const PERIODIC_SOLVER_VERSION: &str = "demsweep-dem-6+periodic-2";
+
+/// [`FRONT_SOLVER_VERSION`] for front beds with periodic sides.
+/// (written out, tested).
+pub const FRONT_PERIODIC_SOLVER_VERSION: &str = "demsweep-dem-6+front-4+periodic-2";
+
 /// Every solver version this build runs (what a worker names when it claims), owned.
 pub fn solver_versions() -> Vec<String> {
-    vec![SOLVER_VERSION.into(), FRONT_SOLVER_VERSION.into()]
+    [
+        SOLVER_VERSION,
+        FRONT_SOLVER_VERSION,
+        PERIODIC_SOLVER_VERSION,
+        FRONT_PERIODIC_SOLVER_VERSION,
+    ]
+    .map(String::from)
+    .to_vec()
 }
 
-/// The version of the code a spec's curve depends on: [`FRONT_SOLVER_VERSION`] for beds of
-/// the advancing front, [`SOLVER_VERSION`] for every other. It names cached results and
-/// beds, and checkpoints are resumed only by the same one.
+/// The version of the code a spec's curve depends on: [`SOLVER_VERSION`], with the front's
+/// revision for beds of the advancing front and the periodic sides' revision for periodic
+/// beds. It names cached results and beds, and checkpoints are resumed only by the same one.
 pub fn solver_version(spec: &RunSpec) -> &'static str {
-    match spec.bed.preparation {
-        crate::spec::Preparation::Poured { front: true, .. } => FRONT_SOLVER_VERSION,
-        _ => SOLVER_VERSION,
+    let front = matches!(
+        spec.bed.preparation,
+        crate::spec::Preparation::Poured { front: true, .. }
+    );
+    match (front, spec.bed.lateral) {
+        (false, crate::spec::Lateral::Walls) => SOLVER_VERSION,
+        (true, crate::spec::Lateral::Walls) => FRONT_SOLVER_VERSION,
+        (false, crate::spec::Lateral::Periodic) => PERIODIC_SOLVER_VERSION,
+        (true, crate::spec::Lateral::Periodic) => FRONT_PERIODIC_SOLVER_VERSION,
     }
 }
 

@@ -9,9 +9,10 @@
 //! At every rebuild grains are sorted by cell, row-major with the axis of most cells
 //! slowest (x or y in a wide bed, z fastest), which keeps neighbours close in memory: a
 //! grain's upper partners lie within the next slab of cells across the bed's shortest
-//! extents (the solver's sweep keeps that slab in cache, see `sweep.rs`). The half list is stored in CSR form by the lower index, partners in
-//! ascending order; a reverse index lists, for each grain, the pairs where it is the upper
-//! partner, so forces can be gathered per grain in a fixed order without atomics.
+//! extents (the force pass keeps that slab in cache, see `force_pass.rs`). The half list is
+//! stored in CSR form by the lower index, partners in ascending order; a reverse index lists,
+//! for each grain, the pairs where it is the upper partner, so forces can be gathered per
+//! grain in a fixed order without atomics.
 //!
 //! The history ξ of pair (i, j) is i's spring against j; seen from j it is −ξ. A contact's
 //! history survives a rebuild when the pair is listed again, whatever the new indices.
@@ -25,8 +26,14 @@
 //!   d = x_i − x_j + s,   s_x = −L_x round((x_i − x_j) / L_x)   (the same in y)
 //! ```
 //!
-//! The vertical axis (never periodic) is then the slowest cell index, so that a pair across
-//! a seam lies at most one horizontal slab of cells apart in memory.
+//! Along an axis that wraps, the cells are numbered folded, 0, n−1, 1, n−2, … become
+//! 0, 1, 2, 3, … (`folded`), so that two neighbouring cells, the pair across the seam
+//! included, are at most two places apart. The axes are then ordered as without periods
+//! (most cells slowest), and a grain's upper partners lie within the next two slabs of cells
+//! across the bed's shortest extents: a pair across a seam is as close in memory as any other.
+//! (Until `demsweep-dem-6+periodic-2` the vertical axis was the slowest instead, which put a
+//! whole horizontal layer of cells, a sixth of a 200,000-grain bed, between a grain and its
+//! upper partners.)
 
 use super::contact::{equivalent_mass, equivalent_radius};
 use super::grains::Grains;
@@ -317,12 +324,23 @@ struct Grid {
     axes: [usize; 3],
 }
 
+/// Cell `c` of `n` along an axis that wraps, numbered so that neighbours around the ring
+/// (`c` and `c + 1 mod n`) are at most two apart: 0, n−1, 1, n−2, … take 0, 1, 2, 3, ….
+/// A bijection of 0..n.
+fn folded(c: usize, n: usize) -> usize {
+    if 2 * c < n {
+        2 * c
+    } else {
+        2 * (n - 1 - c) + 1
+    }
+}
+
 impl Grid {
     fn new(origin: Vec3, cell: [f64; 3], dims: [usize; 3], wraps: [bool; 3]) -> Self {
         let mut axes = [0, 1, 2];
-        // most cells first, an axis that wraps never first (a pair across its seam would
-        // lie the whole bed apart in memory); ties keep x, y, z order (a stable sort)
-        axes.sort_by_key(|&a| (wraps[a], std::cmp::Reverse(dims[a])));
+        // most cells first (an axis that wraps is folded, so its seam is no farther in
+        // memory than any other neighbour); ties keep x, y, z order (a stable sort)
+        axes.sort_by_key(|&a| std::cmp::Reverse(dims[a]));
         Grid {
             origin,
             inv_cell: cell.map(|c| 1.0 / c),
@@ -344,8 +362,15 @@ impl Grid {
     }
 
     fn index(&self, c: [usize; 3]) -> usize {
+        let along = |a: usize| {
+            if self.wraps[a] {
+                folded(c[a], self.dims[a])
+            } else {
+                c[a]
+            }
+        };
         let [a0, a1, a2] = self.axes;
-        (c[a0] * self.dims[a1] + c[a1]) * self.dims[a2] + c[a2]
+        (along(a0) * self.dims[a1] + along(a1)) * self.dims[a2] + along(a2)
     }
 
     /// The cells of the 3 × 3 × 3 block around cell `c` inside the grid (across the seams
@@ -819,5 +844,80 @@ mod tests {
         assert!(x.x < 0.0 && x.y > 0.0, "wrapped to the other side: {x:?}");
         let travelled = PERIOD.separation(x, start);
         assert!((travelled - v * 1e-2).norm() < 1e-12, "{travelled:?}");
+    }
+
+    #[test]
+    fn folding_keeps_neighbours_around_the_ring_within_two_cells() {
+        for n in 3..40 {
+            let mut seen = vec![false; n];
+            for c in 0..n {
+                let (a, b) = (folded(c, n), folded((c + 1) % n, n));
+                assert!(
+                    a < n && !seen[a],
+                    "n {n}: cell {c} numbered {a} twice or past n"
+                );
+                seen[a] = true;
+                assert!(
+                    a.abs_diff(b) <= 2,
+                    "n {n}: cells {c}, {} numbered {a}, {b}",
+                    c + 1
+                );
+            }
+        }
+    }
+
+    /// A wide, shallow bed (48 × 48 grains, 6 layers) in a box and with periodic sides:
+    /// the periodic lists hold every pair a search over all pairs by the minimum image
+    /// finds, and a grain's upper partners lie within about two slabs of cells, as close as
+    /// in the box, not a horizontal layer of the bed away (a sixth of the bed here).
+    #[test]
+    fn a_periodic_bed_lists_its_partners_as_near_as_a_walled_one() {
+        let (side, layers, gap) = (48, 6, 2.0 * R);
+        let period = Period {
+            lo: [0.0, 0.0],
+            len: [side as f64 * gap, side as f64 * gap],
+        };
+        let mut g = Grains::default();
+        for k in 0..side * side * layers {
+            let (i, j, l) = (k % side, (k / side) % side, k / (side * side));
+            // a small deterministic jitter, so that the cell counts vary
+            let jitter = |m: usize| 0.05 * gap * (((k * 7919 + m * 104_729) % 101) as f64 / 100.0);
+            let p = Vec3::new(
+                (i as f64 + 0.5) * gap + jitter(1),
+                (j as f64 + 0.5) * gap + jitter(2),
+                (l as f64 + 0.5) * gap + jitter(3),
+            );
+            g.push(p, R, RHO);
+        }
+        let skin = 1e-4;
+        let walled = World::with_period(g.clone(), vec![], None, Vec3::ZERO, 1e-6, laws(), skin);
+        let periodic = World::with_period(
+            g.clone(),
+            vec![],
+            Some(period),
+            Vec3::ZERO,
+            1e-6,
+            laws(),
+            skin,
+        );
+
+        let reach = 2.0 * R + skin;
+        let mut expected = 0;
+        for a in 0..g.len() {
+            for b in a + 1..g.len() {
+                if period.separation(g.pos[a], g.pos[b]).norm2() < reach * reach {
+                    expected += 1;
+                }
+            }
+        }
+        assert_eq!(periodic.listed_pairs(), expected);
+        assert!(walled.listed_pairs() < expected, "the seams add pairs");
+
+        let (walled_reach, periodic_reach) = (walled.list_reach(), periodic.list_reach());
+        assert!(
+            periodic_reach <= 5 * walled_reach / 2 && periodic_reach < g.len() / 12,
+            "reach {periodic_reach} with periods, {walled_reach} in the box, of {} grains",
+            g.len()
+        );
     }
 }

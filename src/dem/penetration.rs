@@ -16,8 +16,8 @@ use super::bed::{surface_height, Bed, BedReport};
 use super::intruder::{Intruder, Section};
 use super::world::{IntruderLoad, World};
 use super::{
-    effective_restitution, laws, solver_version, time_step, FRONT_SOLVER_VERSION, GRAVITY,
-    SOLVER_VERSION,
+    effective_restitution, laws, solver_version, time_step, FRONT_PERIODIC_SOLVER_VERSION,
+    FRONT_SOLVER_VERSION, GRAVITY, PERIODIC_SOLVER_VERSION, SOLVER_VERSION,
 };
 use crate::curve::{Curve, CurveSample};
 use crate::spec::RunSpec;
@@ -117,7 +117,7 @@ pub struct Penetration {
 /// A checkpoint that cannot be resumed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CheckpointError {
-    #[error("not a demsweep checkpoint of this solver version ({SOLVER_VERSION}, or {FRONT_SOLVER_VERSION} for front beds)")]
+    #[error("not a demsweep checkpoint of this spec's solver version ({SOLVER_VERSION}, with +front-N for front beds and +periodic-N for periodic sides: {FRONT_SOLVER_VERSION}, {PERIODIC_SOLVER_VERSION}, {FRONT_PERIODIC_SOLVER_VERSION})")]
     Format,
     #[error("the checkpoint is of spec {found}, not of this spec ({expected})")]
     OtherSpec { expected: String, found: String },

@@ -112,15 +112,10 @@ pub async fn run_worker(cfg: WorkerConfig) -> Result<(), WorkerError> {
 /// only look idle.
 async fn warn_on_other_solver(client: &ApiClient) {
     match client.health().await {
-        Ok(h)
-            if h.solver_version != crate::dem::SOLVER_VERSION
-                || h.front_solver_version != crate::dem::FRONT_SOLVER_VERSION =>
-        {
+        Ok(h) if h.solver_versions != crate::dem::solver_versions() => {
             tracing::warn!(
-                server_solver = %h.solver_version,
-                worker_solver = crate::dem::SOLVER_VERSION,
-                server_front_solver = %h.front_solver_version,
-                worker_front_solver = crate::dem::FRONT_SOLVER_VERSION,
+                server_solvers = %h.solver_versions.join(", "),
+                worker_solvers = %crate::dem::solver_versions().join(", "),
                 "the server's solver versions are not this worker's: only runs queued for this worker's versions will be claimed"
             );
         }
