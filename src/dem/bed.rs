@@ -488,6 +488,16 @@ pub fn surface_height(
     tops.values().sum::<f64>() / tops.len() as f64
 }
 
+/// The fill height of a bed, m: [`surface_height`] over the whole box in columns of d_max.
+/// With periodic sides the grains are taken into the box first (they are wrapped only at
+/// rebuilds, and a grain just past a seam would count as a column of its own).
+fn fill_height(world: &World, spec: &RunSpec) -> f64 {
+    match world.period {
+        Some(_) => surface_height(&world.grains_in_box(), (0.0, 0.0), None, spec.bed.d_max),
+        None => surface_height(&world.grains, (0.0, 0.0), None, spec.bed.d_max),
+    }
+}
+
 /// Points sampled to measure a solid fraction (statistical error ≈ √(φ(1−φ)/n) ≈ 0.0015).
 const SOLID_FRACTION_SAMPLES: usize = 100_000;
 
@@ -914,7 +924,7 @@ impl BedBuilder {
                 friction_pp,
                 friction_pw,
             } => {
-                let top = surface_height(&self.world.grains, (0.0, 0.0), None, spec.bed.d_max);
+                let top = fill_height(&self.world, spec);
                 let h = spec.bed.height;
                 if *pours == 1 && rest && (top - h).abs() > FILL_TOLERANCE * h && top > 0.0 {
                     // again with the count (or the front's height) scaled by h / top
@@ -965,10 +975,9 @@ impl BedBuilder {
     /// over with the spec's time step (a front bed settles with a longer one).
     pub fn finish(mut self) -> Bed {
         self.world.set_time_step(time_step(&self.spec));
-        // with periodic sides, measured with every grain in the box
+        let top = fill_height(&self.world, &self.spec);
         let in_box = self.world.period.map(|_| self.world.grains_in_box());
         let g = in_box.as_ref().unwrap_or(&self.world.grains);
-        let top = surface_height(g, (0.0, 0.0), None, self.spec.bed.d_max);
         let weight: f64 = g.mass.iter().sum::<f64>() * GRAVITY;
         let side: f64 = (1..self.world.walls.len())
             .map(|k| -self.world.wall_force(k).z)
@@ -1495,6 +1504,28 @@ mod tests {
         assert_eq!(
             bed_key(&front, None),
             bed_key_of_version(&front, None, FRONT_SOLVER_VERSION)
+        );
+    }
+
+    /// Positions wrap only at rebuilds: a grain just past a seam still counts in its column
+    /// inside the box when the fill height is measured (the pour's decision to pour again,
+    /// and the bed's report).
+    #[test]
+    fn the_fill_height_of_a_periodic_bed_counts_a_grain_past_a_seam_inside() {
+        let spec = crate::dem::testbed::small_periodic_spec();
+        let mut world = crate::dem::testbed::small_periodic_bed().world.clone();
+        let before = fill_height(&world, &spec);
+        // the highest grain, one period further along x: the same bed
+        let g = &world.grains;
+        let k = (0..g.len())
+            .max_by(|&a, &b| g.pos[a].z.total_cmp(&g.pos[b].z))
+            .unwrap();
+        world.grains.pos[k].x += spec.bed.width;
+        assert_eq!(fill_height(&world, &spec), before);
+        let unwrapped = surface_height(&world.grains, (0.0, 0.0), None, spec.bed.d_max);
+        assert_ne!(
+            unwrapped, before,
+            "unwrapped, the grain is a column of its own"
         );
     }
 

@@ -48,7 +48,8 @@ pub const FRONT_SOLVER_VERSION: &str = "demsweep-dem-6+front-4";
 /// walled beds stay valid. Revision 2 (2026-12-20): the cell grid numbers its wrapped axes
 /// folded and orders its axes as without periods (`neighbors::Grid`), which changes the
 /// grains' order in memory and with it the order of every force sum (revision 1 had the
-/// vertical axis slowest).
+/// vertical axis slowest); and a pour measures its fill height with every grain in the box
+/// (`bed::fill_height`), as the settled bed's report did already.
 pub const PERIODIC_REVISION: &str = "+periodic-2";
 
 /// [`SOLVER_VERSION`] for beds with periodic sides.
