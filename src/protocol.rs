@@ -38,15 +38,17 @@ pub struct ErrorBody {
 pub struct Health {
     /// Always "ok" (the database answered).
     pub status: String,
-    /// Results are cached per (spec hash, solver version); this is the version of every
-    /// bed but the advancing front's.
+    /// Results are cached per (spec hash, solver version); this is the version of walled
+    /// beds that are not the advancing front's.
     pub solver_version: String,
     /// The solver version of runs on advancing-front beds (`bed.preparation = "front"`) with
     /// side walls: the solver's with the front's revision.
     pub front_solver_version: String,
     /// Every solver version this server queues runs for: the two above, and each with the
     /// periodic sides' revision for `bed.lateral = "periodic"`. A worker claims the runs of
-    /// the versions it names (`ClaimRequest::solver_versions`).
+    /// the versions it names (`ClaimRequest::solver_versions`). Empty from a server
+    /// older than the periodic sides' revision.
+    #[serde(default)]
     pub solver_versions: Vec<String>,
 }
 

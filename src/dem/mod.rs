@@ -52,12 +52,12 @@ pub const FRONT_SOLVER_VERSION: &str = "demsweep-dem-6+front-4";
 /// (`bed::fill_height`), as the settled bed's report did already.
 pub const PERIODIC_REVISION: &str = "+periodic-2";
 
-/// [`SOLVER_VERSION`] for beds with periodic sides.
-/// (written out: [`PERIODIC_REVISION`] appended, tested).
+/// [`SOLVER_VERSION`] for beds with periodic sides: [`PERIODIC_REVISION`] appended (written
+/// out, and tested to be that).
 pub const PERIODIC_SOLVER_VERSION: &str = "demsweep-dem-6+periodic-2";
 
-/// [`FRONT_SOLVER_VERSION`] for front beds with periodic sides.
-/// (written out, tested).
+/// [`FRONT_SOLVER_VERSION`] for front beds with periodic sides: [`PERIODIC_REVISION`]
+/// appended (written out, and tested to be that).
 pub const FRONT_PERIODIC_SOLVER_VERSION: &str = "demsweep-dem-6+front-4+periodic-2";
 
 /// Every solver version this build runs (what a worker names when it claims), owned.
