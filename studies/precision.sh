@@ -12,10 +12,12 @@
 #                                  cache run for run (its seeds are fixed12's), and its
 #                                  decisions (which point gets another seed) are the server's
 #                                  own. Writes docs/precision/: the adaptive sweep's status,
-#                                  its K(mu) table and report, and the fixed-12 table
+#                                  its K(mu) table and report, the same sweep with its target
+#                                  on K, and the fixed-3 and fixed-12 tables
 #   studies/precision.sh snapshot  write the finished results to studies/precision/results.sql
 #
-# The fixed-3 comparison is the adaptive sweep's first round (seeds 1–3 at every point).
+# The fixed-3 comparison is the fixed-12 grid narrowed to seeds 1–3 (the adaptive sweep's
+# first round).
 # Server, results.sql, workers: studies/lib.sh. DS=/path/to/demsweep uses another binary.
 cd "$(dirname "$0")/.."
 DIR=studies/precision
@@ -36,18 +38,31 @@ case "${1:-run}" in
     start_report_server
     mkdir -p "$OUT"
     fixed=$("$DS" submit jobs/precision-fixed12.toml | tail -1)
+    # a fixed 3 seeds: the fixed-12 grid narrowed to seeds 1-3 (the adaptive sweep's first
+    # round), and the adaptive sweep with the target on K = lg k instead of k
+    sed -e 's/^name = .*/name = "precision-fixed3"/' \
+        -e 's/^"bed.seed" = .*/"bed.seed" = [1, 2, 3]/' jobs/precision-fixed12.toml > "$DIR/report-fixed3.toml"
+    sed -e 's/^name = .*/name = "precision-K"/' \
+        -e 's/^target = "k"/target = "K"/' jobs/precision.toml > "$DIR/report-K.toml"
+    fixed3=$("$DS" submit "$DIR/report-fixed3.toml" | tail -1)
     adaptive=$("$DS" submit jobs/precision.toml | tail -1)
-    # the adaptive sweep's decisions run as each cached answer lands: wait until it is done
-    # (every point met or at max) or its open runs are ones the cache cannot answer
-    for _ in $(seq 60); do
-      state=$(curl -sf -H "Authorization: Bearer $DEMSWEEP_TOKEN" "$DEMSWEEP_SERVER/api/v1/sweeps/$adaptive" \
-        | python3 -c "import json,sys; print(json.load(sys.stdin)['state'])")
-      [ "$state" = done ] && break
-      sleep 1
+    adaptive_k=$("$DS" submit "$DIR/report-K.toml" | tail -1)
+    # the adaptive sweeps' decisions run as each cached answer lands: wait until each is
+    # done (every point met or at max) or its open runs are ones the cache cannot answer
+    for sweep in "$adaptive" "$adaptive_k"; do
+      for _ in $(seq 60); do
+        state=$(curl -sf -H "Authorization: Bearer $DEMSWEEP_TOKEN" "$DEMSWEEP_SERVER/api/v1/sweeps/$sweep" \
+          | python3 -c "import json,sys; print(json.load(sys.stdin)['state'])")
+        [ "$state" = done ] && break
+        sleep 1
+      done
     done
     "$DS" status "$adaptive" > "$OUT/status-adaptive.txt" || true
+    "$DS" status "$adaptive_k" > "$OUT/status-adaptive-K.txt" || true
     "$DS" status "$fixed" > "$OUT/status-fixed12.txt" || true
     "$DS" table k-mu --sweep "$adaptive" --format md > "$OUT/kmu-adaptive.md"
+    "$DS" table k-mu --sweep "$adaptive_k" --format md > "$OUT/kmu-adaptive-K.md"
+    "$DS" table k-mu --sweep "$fixed3" --format md > "$OUT/kmu-fixed3.md"
     "$DS" table k-mu --sweep "$fixed" --format md > "$OUT/kmu-fixed12.md"
     "$DS" report --sweep "$adaptive" --out "$OUT/report-adaptive"
     echo "$OUT/: $(ls "$OUT" | tr '\n' ' ')"
