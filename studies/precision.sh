@@ -13,7 +13,8 @@
 #                                  decisions (which point gets another seed) are the server's
 #                                  own. Writes docs/precision/: the adaptive sweep's status,
 #                                  its K(mu) table and report, the same sweep with its target
-#                                  on K, and the fixed-3 and fixed-12 tables
+#                                  on K, the fixed-3 and fixed-12 tables, and
+#                                  compare.md: runs and intervals of the four side by side
 #   studies/precision.sh snapshot  write the finished results to studies/precision/results.sql
 #
 # The fixed-3 comparison is the fixed-12 grid narrowed to seeds 1–3 (the adaptive sweep's
@@ -65,6 +66,8 @@ case "${1:-run}" in
     "$DS" table k-mu --sweep "$fixed3" --format md > "$OUT/kmu-fixed3.md"
     "$DS" table k-mu --sweep "$fixed" --format md > "$OUT/kmu-fixed12.md"
     "$DS" report --sweep "$adaptive" --out "$OUT/report-adaptive"
+    python3 studies/precision_compare.py "$DEMSWEEP_SERVER" "$DEMSWEEP_TOKEN" fixed3="$fixed3" \
+      adaptive="$adaptive" adaptive-K="$adaptive_k" fixed12="$fixed" > "$OUT/compare.md"
     echo "$OUT/: $(ls "$OUT" | tr '\n' ' ')"
     ;;
   *) echo "usage: $0 run|report|snapshot" >&2; exit 2;;
