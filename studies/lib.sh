@@ -107,14 +107,12 @@ print(f"{sys.argv[2]}: {n} results")
 PY
 }
 
-# submit JOB NAME SEEDS [WIDTHS]: the job file with its seeds (and box sides) narrowed, once;
-# the sweep id is kept in $DIR/NAME.id
-submit() {
-  local job=$1 name=$2 seeds=$3 widths=${4:-}
-  [ -f "$DIR/$name.id" ] && return
-  python3 - "$job" "$name" "$seeds" "$widths" > "$DIR/$name.toml" <<'PY'
+# narrow JOB NAME SEEDS [WIDTHS]: the job file on stdout with its name replaced and its seeds
+# (and box sides) narrowed where given
+narrow() {
+  python3 - "$@" <<'PY'
 import re, sys
-job, name, seeds, widths = sys.argv[1:]
+job, name, seeds, widths = (sys.argv[1:] + [""])[:4]
 s = open(job).read()
 s = re.sub(r'^name = ".*"', f'name = "{name}"', s, flags=re.M)
 if seeds:
@@ -123,6 +121,14 @@ if widths:
     s = re.sub(r'^"bed.width\+bed.length" = \[.*\]', f'"bed.width+bed.length" = [{widths}]', s, flags=re.M)
 print(s)
 PY
+}
+
+# submit JOB NAME SEEDS [WIDTHS]: the job file with its seeds (and box sides) narrowed, once;
+# the sweep id is kept in $DIR/NAME.id
+submit() {
+  local job=$1 name=$2 seeds=$3 widths=${4:-}
+  [ -f "$DIR/$name.id" ] && return
+  narrow "$job" "$name" "$seeds" "$widths" > "$DIR/$name.toml"
   DEMSWEEP_TOKEN=$(cat "$DIR/submit.token") "$DS" submit "$DIR/$name.toml" | tail -1 > "$DIR/$name.id"
   echo "submitted $name as sweep $(cat "$DIR/$name.id")"
 }

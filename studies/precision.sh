@@ -41,10 +41,8 @@ case "${1:-run}" in
     fixed=$("$DS" submit jobs/precision-fixed12.toml | tail -1)
     # a fixed 3 seeds: the fixed-12 grid narrowed to seeds 1-3 (the adaptive sweep's first
     # round), and the adaptive sweep with the target on K = lg k instead of k
-    sed -e 's/^name = .*/name = "precision-fixed3"/' \
-        -e 's/^"bed.seed" = .*/"bed.seed" = [1, 2, 3]/' jobs/precision-fixed12.toml > "$DIR/report-fixed3.toml"
-    sed -e 's/^name = .*/name = "precision-K"/' \
-        -e 's/^target = "k"/target = "K"/' jobs/precision.toml > "$DIR/report-K.toml"
+    narrow jobs/precision-fixed12.toml precision-fixed3 "1, 2, 3" > "$DIR/report-fixed3.toml"
+    narrow jobs/precision.toml precision-K "" | sed 's/^target = "k"/target = "K"/' > "$DIR/report-K.toml"
     fixed3=$("$DS" submit "$DIR/report-fixed3.toml" | tail -1)
     adaptive=$("$DS" submit jobs/precision.toml | tail -1)
     adaptive_k=$("$DS" submit "$DIR/report-K.toml" | tail -1)
