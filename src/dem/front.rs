@@ -150,16 +150,16 @@ impl Front {
         near + Vec3::new(image(d.x, period.len[0]), image(d.y, period.len[1]), d.z)
     }
 
-    /// The grains whose centres may lie within `reach` of `p`, each once.
+    /// The grains whose centres may lie within `reach` of `p`, each once: those of the cells
+    /// that the cube of half-side `reach` about `p` meets, in the order of the cells.
     fn grains_near(&self, p: Vec3, reach: f64, out: &mut Vec<u32>) {
         out.clear();
         let p = self.period.map_or(p, |per| per.wrap(p));
-        let (cx, cy, cz) = self.cell_of(p);
-        let span = |c: usize, s: f64, n: usize, wraps: bool| -> Vec<usize> {
-            let k = (reach / s).ceil() as i64;
-            let mut v: Vec<usize> = (-k..=k)
-                .filter_map(|o| {
-                    let i = c as i64 + o;
+        let span = |v: f64, lo: f64, s: f64, n: usize, wraps: bool| -> Vec<usize> {
+            let first = ((v - reach - lo) / s).floor() as i64;
+            let last = ((v + reach - lo) / s).floor() as i64;
+            let mut cells: Vec<usize> = (first..=last)
+                .filter_map(|i| {
                     if wraps {
                         Some(i.rem_euclid(n as i64) as usize)
                     } else if i >= 0 && (i as usize) < n {
@@ -169,16 +169,17 @@ impl Front {
                     }
                 })
                 .collect();
-            v.sort_unstable();
-            v.dedup();
-            v
+            cells.sort_unstable();
+            cells.dedup();
+            cells
         };
         let periodic = self.b.periodic;
-        let xs = span(cx, self.cell[0], self.dims[0], periodic);
-        let ys = span(cy, self.cell[1], self.dims[1], periodic);
-        let kz = (reach / self.cell[2]).ceil() as usize;
+        let xs = span(p.x, self.b.lo[0], self.cell[0], self.dims[0], periodic);
+        let ys = span(p.y, self.b.lo[1], self.cell[1], self.dims[1], periodic);
         let nz = self.cells.len() / (self.dims[0] * self.dims[1]);
-        for z in cz.saturating_sub(kz)..(cz + kz + 1).min(nz) {
+        let z_first = ((p.z - reach) / self.cell[2]).floor().max(0.0) as usize;
+        let z_end = (((p.z + reach) / self.cell[2]).floor().max(0.0) as usize + 1).min(nz);
+        for z in z_first..z_end {
             for &y in &ys {
                 for &x in &xs {
                     out.extend_from_slice(&self.cells[(z * self.dims[1] + y) * self.dims[0] + x]);
@@ -432,7 +433,17 @@ pub fn advancing_front(
     out
 }
 
+/// Widening of the distance bounds that [`open_pockets`] looks within, against rounding:
+/// the bounds are exact, so the packing is the one a search of the whole neighbourhood
+/// gives, only faster.
+const REACH_SLACK: f64 = 1e-6;
+
 /// Queues the free pockets grain `k` forms with each pair of objects within reach.
+///
+/// A pocket's grain (radius r_mean) touching k has its centre p at r_k + r_mean from k's,
+/// so an object it touches lies within r_k + r_o + 2 r_mean of k's centre, two objects it
+/// touches within r_a + r_b + 2 r_mean of each other, and a grain it could overlap within
+/// r_k + 2 r_mean + r_max: nothing farther is looked at.
 fn open_pockets(
     f: &mut Front,
     k: u32,
@@ -442,32 +453,41 @@ fn open_pockets(
     opened: &mut u64,
 ) {
     let (ps, rs) = (f.pos[k as usize], f.radius[k as usize]);
-    let reach = rs + f.r_max + 2.0 * f.r_max;
-    let mut near = Vec::new();
-    f.grains_near(ps, reach, &mut near);
-    // the objects a grain touching k can also touch, with their centres near k
-    let mut objs: Vec<(Obj, Vec3, f64)> = near
-        .iter()
-        .filter(|&&j| j != k)
-        .filter_map(|&j| {
-            let c = f.centre_near(j, ps);
-            let rj = f.radius[j as usize];
-            ((c - ps).norm() < rs + rj + 2.0 * f.r_max).then_some((Obj::Grain(j), c, rj))
-        })
-        .collect();
+    let widen = 1.0 + REACH_SLACK;
+    let reach = (rs + 2.0 * r_mean + f.r_max) * widen;
+    let mut cells = Vec::new();
+    f.grains_near(ps, reach, &mut cells);
+    // the grains a pocket's grain could overlap (k among them), and their centres near k
+    let mut near = Vec::with_capacity(cells.len());
+    let mut objs: Vec<(Obj, Vec3, f64)> = Vec::new();
+    for &j in &cells {
+        let c = f.centre_near(j, ps);
+        let rj = f.radius[j as usize];
+        let d2 = (c - ps).norm2();
+        if d2 >= reach * reach {
+            continue;
+        }
+        near.push(j);
+        let touch = (rs + rj + 2.0 * r_mean) * widen;
+        if j != k && d2 < touch * touch {
+            objs.push((Obj::Grain(j), c, rj));
+        }
+    }
     for (i, pl) in f.planes.iter().enumerate() {
-        if pl.n.dot(ps) - pl.d < rs + 2.0 * f.r_max {
+        if pl.n.dot(ps) - pl.d < (rs + 2.0 * r_mean) * widen {
             objs.push((Obj::Plane(i as u8), Vec3::ZERO, 0.0));
         }
     }
-    // candidates are checked against k's neighbourhood: every grain that a pocket grain
-    // (radius ≤ r_max, touching k) could overlap lies within `reach` of k
+    // candidates are checked against `near`: every grain that a pocket's grain could
+    // overlap lies within `reach` of k
     for a in 0..objs.len() {
         for b in a + 1..objs.len() {
             let (oa, ca, ra) = objs[a];
             let (ob, cb, rb) = objs[b];
             let close = match (oa, ob) {
-                (Obj::Grain(_), Obj::Grain(_)) => (ca - cb).norm() < ra + rb + 2.0 * f.r_max,
+                (Obj::Grain(_), Obj::Grain(_)) => {
+                    (ca - cb).norm() < (ra + rb + 2.0 * r_mean) * widen
+                }
                 (Obj::Grain(_), Obj::Plane(p)) | (Obj::Plane(p), Obj::Grain(_)) => {
                     let pl = f.planes[p as usize];
                     let (c, r) = if matches!(oa, Obj::Grain(_)) {
@@ -475,7 +495,7 @@ fn open_pockets(
                     } else {
                         (cb, rb)
                     };
-                    pl.n.dot(c) - pl.d < r + 2.0 * f.r_max
+                    pl.n.dot(c) - pl.d < (r + 2.0 * r_mean) * widen
                 }
                 (Obj::Plane(_), Obj::Plane(_)) => true,
             };
