@@ -1,6 +1,7 @@
 # The parts every study shares (sourced by studies/*.sh): a server on an SQLite file in the
 # study's folder, its finished results in and out of results.sql, sweeps submitted once from
-# job files with their grid narrowed, and one-thread workers at nice 10.
+# job files with their grid narrowed, and workers at nice 10 (one thread each unless THREADS
+# says otherwise).
 #
 # The database is not in the repository, its finished results are: results.sql (the results
 # and curves tables as SQL text) is loaded into a new database before anything is submitted,
@@ -133,11 +134,12 @@ submit() {
   echo "submitted $name as sweep $(cat "$DIR/$name.id")"
 }
 
-# work NAME: WORKERS (default 2) one-thread workers at nice 10 until the server stops; the
-# finished results are snapshotted whenever their number grows
+# work NAME: WORKERS (default 2) workers of THREADS threads (default 1) at nice 10 until the
+# server stops (a curve is the same at any thread count, so a study's last run may take both
+# cores: WORKERS=1 THREADS=2); the finished results are snapshotted whenever their number grows
 work() {
   for w in $(seq "${WORKERS:-2}"); do
-    nice -n 10 "$DS" worker --token "$(cat "$DIR/work.token")" --threads 1 --name "$1-$w" >> "$DIR/worker-$w.log" 2>&1 &
+    nice -n 10 "$DS" worker --token "$(cat "$DIR/work.token")" --threads "${THREADS:-1}" --name "$1-$w" >> "$DIR/worker-$w.log" 2>&1 &
     # with autogroup scheduling, nice counts only inside a session: lower the session's too,
     # so that a build or a benchmark beside the study takes the cores first
     echo 10 > "/proc/$!/autogroup" 2>/dev/null || true
