@@ -30,6 +30,10 @@ X_LO, X_HI = 1.0, 2.5  # window in h / R~
 DEEP = (0.020, 0.025)  # m
 BANDS = [(0.005 * i, 0.005 * (i + 1)) for i in range(5)]  # m
 REF_WIDTH = 0.10  # m: W/R~ >= 10 is the wide-box reference
+# the bed's state per run, in window.csv and, side against side, in reference.md
+BED_COLS = ["pours", "fill_height_m", "surface_z_m", "solid_fraction"]
+BED_HEADER = ["pours (1)", "fill_height_m (m)", "surface_z_m (under the intruder, m)",
+              "solid_fraction (interior, 1)"]
 
 
 def curve_measures(text, rho, r):
@@ -109,6 +113,12 @@ def main():
                 "k": f.get("slope"),
                 "h0_over_r": f.get("h0_over_r"),
                 "at_bound": f.get("breakpoint_at_bound"),
+                # the bed as the run found it: how often it was poured, its fill height, the
+                # surface under the intruder (the origin of h) and its interior solid fraction
+                "pours": m["bed"]["pours"],
+                "fill_height_m": m["bed"]["fill_height_m"],
+                "surface_z_m": m["surface_z_m"],
+                "solid_fraction": m["solid_fraction"],
                 **curve_measures(text, mat["density"], r),
             }
         )
@@ -122,9 +132,10 @@ def main():
             ["width_m", "lateral", "height_m", "seed", "grains", "k (fit, 1)", "h0_over_r (1)",
              "breakpoint_at_bound", "k_win (x 1.0-2.5, 1)", "f_deep_n (h 20-25 mm, N)"]
             + [f"f_bottom_n (h {lo * 1e3:.0f}-{hi * 1e3:.0f} mm, N)" for lo, hi in BANDS]
+            + BED_HEADER
         )
         for r in rows:
-            w.writerow([r[c] for c in cols] + r["bands"])
+            w.writerow([r[c] for c in cols] + r["bands"] + [r[c] for c in BED_COLS])
     # per point: n, mean, s.d.
     groups = {}
     for r in rows:
@@ -182,17 +193,41 @@ def reference(rows, groups, out):
             f"{100 * sd / m / math.sqrt(len(v)):.1f}% ({len(v)} runs)"
         )
     # the two sides of the reference against each other: does the side boundary itself
-    # move the wide-box value?
-    for name, key in (("F_deep", "f_deep_n"), ("k_win", "k_win")):
-        walls = [r[key] for r in ref if r["lateral"] == "walls"]
-        periodic = [r[key] for r in ref if r["lateral"] == "periodic"]
+    # move the wide-box value? And without the widest box, whether one width carries it.
+    widest = max(r["width_m"] for r in ref)
+    subsets = (
+        ("within the reference", ref),
+        (
+            f"within the reference without W/R̃ {widest / 0.010:.0f}",
+            [r for r in ref if r["width_m"] < widest - 1e-9],
+        ),
+    )
+    for where, rs in subsets:
+        for name, key in (("F_deep", "f_deep_n"), ("k_win", "k_win")):
+            walls = [r[key] for r in rs if r["lateral"] == "walls"]
+            periodic = [r[key] for r in rs if r["lateral"] == "periodic"]
+            w = welch(walls, periodic)
+            if w is not None:
+                lines.append(
+                    f"- {name}, walls ({len(walls)} runs) against periodic sides ({len(periodic)} runs) "
+                    f"{where}: {100 * (statistics.mean(walls) / statistics.mean(periodic) - 1):+.1f}%, "
+                    f"Welch t {w[0]:+.1f} ({w[1]:.1f}), p {w[2]:.2g}"
+                )
+    # the beds themselves, side against side: a difference in the bed would move the force
+    # at every width alike, one of the box at the narrow widths first
+    for col, name, scale, fmt in (
+        ("pours", "pours", 1, "{:.2f}"),
+        ("fill_height_m", "fill height (mm)", 1e3, "{:.2f}"),
+        ("surface_z_m", "surface under the intruder (mm)", 1e3, "{:.2f}"),
+        ("solid_fraction", "interior solid fraction", 1, "{:.4f}"),
+    ):
+        walls = [scale * r[col] for r in ref if r["lateral"] == "walls"]
+        periodic = [scale * r[col] for r in ref if r["lateral"] == "periodic"]
         w = welch(walls, periodic)
-        if w is not None:
-            lines.append(
-                f"- {name}, walls ({len(walls)} runs) against periodic sides ({len(periodic)} runs) "
-                f"within the reference: {100 * (statistics.mean(walls) / statistics.mean(periodic) - 1):+.1f}%, "
-                f"Welch t {w[0]:+.1f} ({w[1]:.1f}), p {w[2]:.2g}"
-            )
+        lines.append(
+            f"- bed {name}: walls {mean_sd(walls, fmt)}, periodic sides {mean_sd(periodic, fmt)}"
+            + (f", Welch t {w[0]:+.1f} ({w[1]:.1f}), p {w[2]:.2g}" if w is not None else "")
+        )
     ref_bands = [statistics.mean(r["bands"][i] for r in ref) for i in range(len(BANDS))]
     lines += [
         "",
