@@ -9,9 +9,18 @@
 //!
 //! and the target is met when n ≥ min and h ≤ rel_ci · |x̄|. Otherwise, while fewer than `max`
 //! seeds have been queued, more are queued: as many as the present s and x̄ say are needed,
-//! n* = (t s / (rel_ci |x̄|))², at least one and at most up to `max`. Nothing is decided while
-//! a replicate of the point is still queued or running. Pure: the server feeds it the point's
-//! finished values and counts, and queues what it says.
+//! the least n* with
+//!
+//! ```text
+//!   t(0.975, n* − 1) · s / √n* ≤ rel_ci · |x̄|,   i.e.  n* ≥ (t(0.975, n* − 1) s / (rel_ci |x̄|))²,
+//! ```
+//!
+//! at least one more and at most up to `max`. The t is that of the n* being planned, not of
+//! the present n: with 3 seeds t(0.975, 2) = 4.30 against 2.26 at 10, and the present t
+//! would ask for (4.30 / 2.26)² ≈ 3.6 times the seeds (measured on the precision study's
+//! seeds: K within 5% at μ 0.2 met with 4 seeds, where the present t queued 6).
+//! Nothing is decided while a replicate of the point is still queued or running. Pure: the
+//! server feeds it the point's finished values and counts, and queues what it says.
 
 use super::stats::{t975, Summary};
 
@@ -61,19 +70,26 @@ pub fn decide(done: &Summary, open: usize, queued_total: usize, rule: &Rule) -> 
         return Decision::Exhausted;
     }
     let room = rule.max - queued_total;
-    // what the present scatter says n must be; one more when it cannot say
-    let wanted = match (done.mean, done.std, t975(done.count.saturating_sub(1))) {
-        (Some(mean), Some(sd), Some(t)) if mean != 0.0 => {
-            let n = (t * sd / (rule.rel_ci * mean.abs())).powi(2).ceil();
-            if n.is_finite() {
-                (n as usize).max(rule.min)
-            } else {
-                rule.max
-            }
+    // what the present scatter says n must be; the minimum when it cannot say
+    let wanted = match (done.mean, done.std) {
+        (Some(mean), Some(sd)) if mean != 0.0 && done.count >= 2 => {
+            seeds_needed(sd / (rule.rel_ci * mean.abs()), rule.max).max(rule.min)
         }
         _ => rule.min,
     };
     Decision::More(wanted.saturating_sub(done.count).clamp(1, room))
+}
+
+/// The least n ≥ 2 with t(0.975, n − 1) · ratio / √n ≤ 1, where ratio = s / (rel_ci |x̄|):
+/// the seeds whose 95% half-width the present scatter puts within the target. `max` when
+/// no n up to `max` does (or ratio is not finite).
+pub fn seeds_needed(ratio: f64, max: usize) -> usize {
+    if !ratio.is_finite() {
+        return max;
+    }
+    (2..=max.max(2))
+        .find(|&n| t975(n - 1).is_some_and(|t| t * ratio <= (n as f64).sqrt()))
+        .unwrap_or(max)
 }
 
 #[cfg(test)]
@@ -95,15 +111,37 @@ mod tests {
         // three replicates within 1%: h = 4.303 · 0.1 / √3 = 0.248 < 0.05 · 10
         let tight = summary(&[9.9, 10.0, 10.1]);
         assert_eq!(decide(&tight, 0, 3, &RULE), Decision::Met);
-        // 17% scatter (s = 1.7 at mean 10): n* = (t s / 0.5)² with t of the present n
+        // 17% scatter (s = 1.7 at mean 10): n* ≥ (t(n* − 1) · 1.7 / 0.5)², more than 12
         let loose = summary(&[8.3, 10.0, 11.7]);
         let Decision::More(k) = decide(&loose, 0, 3, &RULE) else {
             panic!("{:?}", decide(&loose, 0, 3, &RULE));
         };
         assert_eq!(k, 9, "capped at max − queued: 12 − 3");
+        // 5.8% scatter (s = 0.58 at mean 10): t(7) · 1.16 / √8 = 0.970 ≤ 1 at n* = 8, where
+        // t(6) · 1.16 / √7 = 1.073 at 7; the present t(2) would have asked for
+        // (4.303 · 1.16)² = 25, capped at 12
+        let middling = summary(&[9.42, 10.0, 10.58]);
+        assert_eq!(decide(&middling, 0, 3, &RULE), Decision::More(5));
         // nothing is decided while replicates run
         assert_eq!(decide(&loose, 2, 5, &RULE), Decision::Wait);
         assert_eq!(decide(&loose, 0, 12, &RULE), Decision::Exhausted);
+    }
+
+    #[test]
+    fn seeds_needed_is_the_least_n_whose_interval_meets_the_target() {
+        for ratio in [0.3, 0.5, 0.9, 1.16, 2.0, 3.4] {
+            let n = seeds_needed(ratio, 100);
+            let h = |n: usize| t975(n - 1).unwrap() * ratio / (n as f64).sqrt();
+            assert!(h(n) <= 1.0, "ratio {ratio}: n {n}, h {}", h(n));
+            assert!(
+                n == 2 || h(n - 1) > 1.0,
+                "ratio {ratio}: {} meets it too",
+                n - 1
+            );
+        }
+        assert_eq!(seeds_needed(1.16, 100), 8);
+        assert_eq!(seeds_needed(50.0, 12), 12, "none up to max: max");
+        assert_eq!(seeds_needed(f64::NAN, 12), 12);
     }
 
     #[test]
