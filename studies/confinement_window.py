@@ -156,6 +156,12 @@ def main():
     reference(rows, groups, out)
 
 
+def by_side(rows, value):
+    """value(row) of the walled rows and of the periodic ones, as two lists."""
+    return ([value(r) for r in rows if r["lateral"] == "walls"],
+            [value(r) for r in rows if r["lateral"] == "periodic"])
+
+
 def welch(a, b):
     """Welch's test of the mean of a against the mean of b: (t, degrees of freedom, two-sided
     p), or None with fewer than 2 in either."""
@@ -204,8 +210,7 @@ def reference(rows, groups, out):
     )
     for where, rs in subsets:
         for name, key in (("F_deep", "f_deep_n"), ("k_win", "k_win")):
-            walls = [r[key] for r in rs if r["lateral"] == "walls"]
-            periodic = [r[key] for r in rs if r["lateral"] == "periodic"]
+            walls, periodic = by_side(rs, lambda r: r[key])
             w = welch(walls, periodic)
             if w is not None:
                 lines.append(
@@ -221,8 +226,7 @@ def reference(rows, groups, out):
         ("surface_z_m", "surface under the intruder (mm)", 1e3, "{:.2f}"),
         ("solid_fraction", "interior solid fraction", 1, "{:.4f}"),
     ):
-        walls = [scale * r[col] for r in ref if r["lateral"] == "walls"]
-        periodic = [scale * r[col] for r in ref if r["lateral"] == "periodic"]
+        walls, periodic = by_side(ref, lambda r: scale * r[col])
         w = welch(walls, periodic)
         lines.append(
             f"- bed {name}: walls {mean_sd(walls, fmt)}, periodic sides {mean_sd(periodic, fmt)}"
