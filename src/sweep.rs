@@ -7,6 +7,7 @@
 //! Unknown fields are refused by the run spec's `deny_unknown_fields`; the error names the
 //! path through [`serde_path_to_error`].
 
+pub use crate::analysis::replicates::Step;
 use crate::dem::solver_version;
 use crate::spec::{RawRunSpec, RunSpec, SpecError};
 use serde::{Deserialize, Serialize};
@@ -132,6 +133,14 @@ pub struct Replicates {
     /// Most seeds a point may have.
     #[serde(default = "default_max_replicates")]
     pub max: usize,
+    /// Seeds given at a time to a point that misses its target: `one` (the default: the
+    /// fewest runs) or `planned` (as many as its scatter asks for, at once).
+    #[serde(default, skip_serializing_if = "is_one_step")]
+    pub step: Step,
+}
+
+fn is_one_step(step: &Step) -> bool {
+    *step == Step::One
 }
 
 /// The measure `[replicates]` makes precise.
@@ -200,6 +209,7 @@ impl Replicates {
             rel_ci: self.rel_ci,
             min: self.min,
             max: self.max,
+            step: self.step,
         }
     }
 
@@ -688,6 +698,10 @@ max = 7
         );
         assert_eq!((s.point_of(10), s.point_of(6)), (1, 0));
         assert_eq!(s.replicates.unwrap().target, ReplicateTarget::SlopeLg);
+        assert_eq!(s.replicates.unwrap().step, Step::One, "the default step");
+        let planned = REPLICATED.replace("max = 7", "max = 7\nstep = \"planned\"");
+        let planned = SweepSpec::from_toml(&planned).unwrap().replicates.unwrap();
+        assert_eq!(planned.rule().step, Step::Planned);
     }
 
     /// Each (from, to, field): `base` with `from` replaced by `to` is refused, naming `field`.
@@ -714,6 +728,7 @@ max = 7
                 "grid.\"bed.seed\"",
             ),
             ("target = \"K\"", "target = \"slope\"", "replicates.target"),
+            ("max = 7", "max = 7\nstep = \"two\"", "replicates.step"),
         ];
         assert_refused(REPLICATED, &cases);
         // the worst case counts against the run limit

@@ -14,7 +14,8 @@
 #                                  own. Writes docs/precision/: the adaptive sweep's status,
 #                                  its K(mu) table and report, the same sweep with its target
 #                                  on K, the fixed-3 and fixed-12 tables, and
-#                                  compare.md: runs and intervals of the four side by side
+#                                  compare.md: runs and intervals side by side, with both
+#                                  adaptive sweeps also with step = "planned"
 #   studies/precision.sh snapshot  write the finished results to studies/precision/results.sql
 #
 # The fixed-3 comparison is the fixed-12 grid narrowed to seeds 1–3 (the adaptive sweep's
@@ -43,12 +44,19 @@ case "${1:-run}" in
     # round), and the adaptive sweep with the target on K = lg k instead of k
     narrow jobs/precision-fixed12.toml precision-fixed3 "1, 2, 3" > "$DIR/report-fixed3.toml"
     narrow jobs/precision.toml precision-K "" | sed 's/^target = "k"/target = "K"/' > "$DIR/report-K.toml"
+    # both again with step = "planned" (the seeds the scatter asks for at once)
+    for t in k K; do
+      narrow jobs/precision.toml "precision-$t-planned" "" | sed "s/^target = \"k\"/target = \"$t\"/" \
+        | sed 's/^max = 12$/max = 12\nstep = "planned"/' > "$DIR/report-$t-planned.toml"
+    done
     fixed3=$("$DS" submit "$DIR/report-fixed3.toml" | tail -1)
     adaptive=$("$DS" submit jobs/precision.toml | tail -1)
     adaptive_k=$("$DS" submit "$DIR/report-K.toml" | tail -1)
+    planned=$("$DS" submit "$DIR/report-k-planned.toml" | tail -1)
+    planned_k=$("$DS" submit "$DIR/report-K-planned.toml" | tail -1)
     # the adaptive sweeps' decisions run as each cached answer lands: wait until each is
     # done (every point met or at max) or its open runs are ones the cache cannot answer
-    for sweep in "$adaptive" "$adaptive_k"; do
+    for sweep in "$adaptive" "$adaptive_k" "$planned" "$planned_k"; do
       for _ in $(seq 60); do
         state=$(curl -sf -H "Authorization: Bearer $DEMSWEEP_TOKEN" "$DEMSWEEP_SERVER/api/v1/sweeps/$sweep" \
           | python3 -c "import json,sys; print(json.load(sys.stdin)['state'])")
@@ -65,7 +73,8 @@ case "${1:-run}" in
     "$DS" table k-mu --sweep "$fixed" --format md > "$OUT/kmu-fixed12.md"
     "$DS" report --sweep "$adaptive" --out "$OUT/report-adaptive"
     python3 studies/precision_compare.py "$DEMSWEEP_SERVER" "$DEMSWEEP_TOKEN" fixed3="$fixed3" \
-      adaptive="$adaptive" adaptive-K="$adaptive_k" fixed12="$fixed" > "$OUT/compare.md"
+      adaptive="$adaptive" adaptive-K="$adaptive_k" planned="$planned" planned-K="$planned_k" \
+      fixed12="$fixed" > "$OUT/compare.md"
     echo "$OUT/: $(ls "$OUT" | tr '\n' ' ')"
     ;;
   *) echo "usage: $0 run|report|snapshot" >&2; exit 2;;

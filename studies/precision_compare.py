@@ -3,7 +3,11 @@
 runs each sweep took and the 95% interval of the mean it reached, from the server's own
 K(mu) tables (GET /api/v1/tables/k-mu) and sweeps (GET /api/v1/sweeps/{id}).
 
-    precision_compare.py SERVER TOKEN fixed3=ID adaptive=ID adaptive-K=ID fixed12=ID
+    precision_compare.py SERVER TOKEN fixed3=ID adaptive=ID adaptive-K=ID \
+        [planned=ID planned-K=ID] fixed12=ID
+
+The adaptive sweeps give one more seed at a time (step = "one"); "planned" and "planned-K"
+are the same sweeps with step = "planned", whose seed counts are shown in brackets.
 
 Writes markdown to stdout. The intervals are the tables' (Student t, 95%, half-width of the
 mean); "n for ±5%" is what the fixed-12 standard deviation says a point needs,
@@ -55,6 +59,11 @@ def n_for(rel, s, mean):
     return None
 
 
+def planned(row):
+    """ " [n]": the seeds of the same point with step = "planned", if that sweep was given."""
+    return "" if row is None else f" [{row.get('n_runs', 0)}]"
+
+
 def cell(stats):
     if not stats or stats.get("ci95") is None:
         return "—"
@@ -75,6 +84,10 @@ def main():
     print("Per friction value: seeds (n), mean k, and the 95% half-width of the mean of k "
           "(and of K = lg k for the K-target sweep), relative to the mean.")
     print()
+    if "planned" in sweeps:
+        print("The adaptive sweeps' n is that of one more seed at a time (step = \"one\"); in "
+              "brackets, the seeds the same sweep ran with step = \"planned\".")
+        print()
     print("| μ_pp | fixed 3: n, k, CI | adaptive (k ±5%): n, CI, met | adaptive (K ±5%): n, "
           "CI of K, met | fixed 12: n, k ± s.d., CI | s.d./mean (12) | n for k ±5% | n for K ±5% |")
     print("|---|---|---|---|---|---|---|---|")
@@ -83,6 +96,8 @@ def main():
         f3 = tables.get("fixed3", {}).get(mu, {})
         ad = tables.get("adaptive", {}).get(mu, {})
         ak = tables.get("adaptive-K", {}).get(mu, {})
+        pl = tables.get("planned", {}).get(mu)
+        pk = tables.get("planned-K", {}).get(mu)
         f12 = fixed12[mu]
         k12, lg12 = f12["k"], f12["k_lg"]
         yes = {True: "yes", False: "no", None: "—"}
@@ -91,8 +106,8 @@ def main():
         print(
             f"| {mu} "
             f"| {f3.get('n_runs', 0)}, {f3.get('k', {}).get('mean', float('nan')):.2f}, {cell(f3.get('k'))} "
-            f"| {ad.get('n_runs', 0)}, {cell(ad.get('k'))}, {yes[met(ad)]} "
-            f"| {ak.get('n_runs', 0)}, {cell(ak.get('k_lg'))}, {yes[met(ak)]} "
+            f"| {ad.get('n_runs', 0)}{planned(pl)}, {cell(ad.get('k'))}, {yes[met(ad)]} "
+            f"| {ak.get('n_runs', 0)}{planned(pk)}, {cell(ak.get('k_lg'))}, {yes[met(ak)]} "
             f"| {f12['n_runs']}, {k12['mean']:.2f} ± {k12.get('std') or float('nan'):.2f}, {cell(k12)} "
             f"| {100 * (k12.get('std') or float('nan')) / abs(k12['mean']):.0f}% "
             f"| {need_k or '—'} | {need_lg or '—'} |"

@@ -1473,8 +1473,10 @@ fn runs_beyond_the_servers_budget_are_refused_at_submit() {
 fn replicates_are_queued_only_where_the_interval_is_still_too_wide() {
     // Two friction values on the tiny bed, seeds from 8, the target h0 within ±30% (95%).
     // Seeds 8–10 give h0/R̃ = 0.917, 0.917, 0.917 at μ = 0.8 (met at min = 3) and 0.583,
-    // 0.805, 0.917 at μ = 0.2 (±55%): only μ = 0.2 gets more seeds, as many as its scatter
-    // asks for, up to max = 5. Real runs; the same spec gives the same numbers every time.
+    // 0.805, 0.917 at μ = 0.2 (±55%): only μ = 0.2 gets more seeds, one at a time, and
+    // with seed 11 it meets the target. With `step = "planned"` the first three seeds' scatter
+    // asks for 5 at once (t(0.975, 4) · 0.170 / √5 ≤ 0.3 · 0.768), and seed 12 runs although
+    // 4 were enough. Real runs; the same spec gives the same numbers every time.
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let srv = Server::start("replicates", &[]);
     let mut spec = base(0.05);
@@ -1506,10 +1508,10 @@ fn replicates_are_queued_only_where_the_interval_is_still_too_wide() {
     );
     assert_eq!(
         seeds(0.2),
-        vec![8, 9, 10, 11, 12],
-        "more seeds, up to max ({v})"
+        vec![8, 9, 10, 11],
+        "one more seed at a time, until met ({v})"
     );
-    assert_eq!(n(&v, "done"), 8, "{v}");
+    assert_eq!(n(&v, "done"), 7, "{v}");
     // The tables say which rows met their target.
     let t = srv.get(&format!(
         "/api/v1/tables/field?sweep={id}&field=material.friction_pp"
@@ -1517,19 +1519,42 @@ fn replicates_are_queued_only_where_the_interval_is_still_too_wide() {
     let rows = t["series"][0]["rows"].as_array().unwrap();
     assert_eq!(rows[1]["value"], json!(0.8), "{t}");
     assert_eq!(rows[1]["target_met"], json!(true), "{t}");
-    assert!(rows[0]["target_met"].is_boolean(), "{t}");
-    assert_eq!(rows[0]["h0_over_r"]["count"], json!(5), "{t}");
-    // The same sweep again: every run, the extra seeds included, comes from the cache.
+    assert_eq!(rows[0]["target_met"], json!(true), "{t}");
+    assert_eq!(rows[0]["h0_over_r"]["count"], json!(4), "{t}");
+    // The same sweep again: every run, the extra seed included, comes from the cache.
     let (code, again) = srv.post("/api/v1/sweeps", &srv.submit, &sweep);
     assert_eq!(code, 201, "{again}");
     let id2 = again["id"].as_i64().unwrap();
     let v2 = srv.wait_sweep(id2, 60, all_settled);
-    assert_eq!(n(&v2, "done"), 8, "{v2}");
+    assert_eq!(n(&v2, "done"), 7, "{v2}");
     let again_runs = srv.runs(id2);
-    assert_eq!(again_runs.len(), 8, "{v2}");
+    assert_eq!(again_runs.len(), 7, "{v2}");
     assert!(
         again_runs.iter().all(|r| r["cached"] == json!(true)),
         "{again_runs:?}"
+    );
+    // Planned: the seeds the first round's scatter asks for, at once; only seed 12 is new.
+    let mut planned = sweep.clone();
+    planned["replicates"]["step"] = json!("planned");
+    let (code, p) = srv.post("/api/v1/sweeps", &srv.submit, &planned);
+    assert_eq!(code, 201, "{p}");
+    let id3 = p["id"].as_i64().unwrap();
+    let v3 = srv.wait_sweep(id3, 300, all_settled);
+    let planned_runs = srv.runs(id3);
+    let planned_seeds: Vec<(i64, bool)> = planned_runs
+        .iter()
+        .filter(|r| r["params"]["material.friction_pp"] == json!(0.2))
+        .map(|r| {
+            (
+                r["params"]["bed.seed"].as_i64().unwrap(),
+                r["cached"] == json!(true),
+            )
+        })
+        .collect();
+    assert_eq!(
+        planned_seeds,
+        vec![(8, true), (9, true), (10, true), (11, true), (12, false)],
+        "{v3}"
     );
     // A seed axis beside [replicates] is refused with the field and the rule.
     let mut bad = sweep.clone();

@@ -8,21 +8,30 @@
 //! ```
 //!
 //! and the target is met when n ≥ min and h ≤ rel_ci · |x̄|. Otherwise, while fewer than `max`
-//! seeds have been queued, more are queued: as many as the present s and x̄ say are needed,
-//! the least n* with
+//! seeds have been queued, more are queued ([`Step`]):
 //!
-//! ```text
-//!   t(0.975, n* − 1) · s / √n* ≤ rel_ci · |x̄|,   i.e.  n* ≥ (t(0.975, n* − 1) s / (rel_ci |x̄|))²,
-//! ```
+//! - `one` (the default): one more seed, and the point is decided again when it is done. The
+//!   point ends with the least n ≥ min whose first n seeds meet the target (or `max`): the
+//!   fewest runs, and the same seeds whatever order the runs finish in.
+//! - `planned`: as many as the present s and x̄ say are needed, the least n* with
 //!
-//! at least one more and at most up to `max`. The t is that of the n* being planned, not of
-//! the present n: with 3 seeds t(0.975, 2) = 4.30 against 2.26 at 10, and the present t
-//! would ask for (4.30 / 2.26)² ≈ 3.6 times the seeds (measured on the precision study's
-//! seeds: K within 5% at μ 0.2 met with 4 seeds, where the present t queued 6).
-//! Nothing is decided while a replicate of the point is still queued or running. Pure: the
-//! server feeds it the point's finished values and counts, and queues what it says.
+//!   ```text
+//!     t(0.975, n* − 1) · s / √n* ≤ rel_ci · |x̄|,   i.e.  n* ≥ (t(0.975, n* − 1) s / (rel_ci |x̄|))²,
+//!   ```
+//!
+//!   at least one more and at most up to `max`, all at once: more runs in flight (a cluster
+//!   with more workers than points stays busy), at the price of the seeds the plan
+//!   overestimates. The t is that of the n* being planned, not of the present n: with 3
+//!   seeds t(0.975, 2) = 4.30 against 2.26 at 10, and the present t would ask for
+//!   (4.30 / 2.26)² ≈ 3.6 times the seeds.
+//!
+//! A point short of `min` finished seeds (a seed failed for good) is brought back to `min`.
+//! Nothing is decided while a replicate of the point is still queued or running, so either
+//! way the decisions do not depend on the order in which runs finish. Pure: the server feeds
+//! it the point's finished values and counts, and queues what it says.
 
 use super::stats::{t975, Summary};
+use serde::{Deserialize, Serialize};
 
 /// What to do with one grid point.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -37,6 +46,17 @@ pub enum Decision {
     Exhausted,
 }
 
+/// How many seeds a point that misses its target is given at a time.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Step {
+    /// One more, decided again when it is done: the fewest runs.
+    #[default]
+    One,
+    /// As many as the present scatter says are needed ([`seeds_needed`]), at once.
+    Planned,
+}
+
 /// The rule of a sweep's `[replicates]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Rule {
@@ -46,6 +66,8 @@ pub struct Rule {
     pub min: usize,
     /// Most seeds a point may have.
     pub max: usize,
+    /// Seeds queued at a time once the first `min` are done.
+    pub step: Step,
 }
 
 /// Whether the summary meets the rule's precision (n ≥ min, h ≤ rel_ci |mean|).
@@ -70,12 +92,19 @@ pub fn decide(done: &Summary, open: usize, queued_total: usize, rule: &Rule) -> 
         return Decision::Exhausted;
     }
     let room = rule.max - queued_total;
-    // what the present scatter says n must be; the minimum when it cannot say
-    let wanted = match (done.mean, done.std) {
-        (Some(mean), Some(sd)) if mean != 0.0 && done.count >= 2 => {
-            seeds_needed(sd / (rule.rel_ci * mean.abs()), rule.max).max(rule.min)
-        }
-        _ => rule.min,
+    if done.count < rule.min {
+        // back to min (a seed failed for good), whatever the step
+        return Decision::More((rule.min - done.count).clamp(1, room));
+    }
+    let wanted = match rule.step {
+        Step::One => done.count + 1,
+        // what the present scatter says n must be; one more when it cannot say
+        Step::Planned => match (done.mean, done.std) {
+            (Some(mean), Some(sd)) if mean != 0.0 => {
+                seeds_needed(sd / (rule.rel_ci * mean.abs()), rule.max)
+            }
+            _ => done.count + 1,
+        },
     };
     Decision::More(wanted.saturating_sub(done.count).clamp(1, room))
 }
@@ -104,27 +133,68 @@ mod tests {
         rel_ci: 0.05,
         min: 3,
         max: 12,
+        step: Step::One,
+    };
+
+    const PLANNED: Rule = Rule {
+        step: Step::Planned,
+        ..RULE
     };
 
     #[test]
-    fn a_tight_point_is_met_at_min_and_a_loose_one_asks_for_more() {
+    fn a_tight_point_is_met_at_min_and_a_loose_one_gets_one_more_seed_at_a_time() {
         // three replicates within 1%: h = 4.303 · 0.1 / √3 = 0.248 < 0.05 · 10
         let tight = summary(&[9.9, 10.0, 10.1]);
         assert_eq!(decide(&tight, 0, 3, &RULE), Decision::Met);
+        assert_eq!(decide(&tight, 0, 3, &PLANNED), Decision::Met);
+        // 17% scatter: not met, one more seed, and again at each n until max
+        let loose = summary(&[8.3, 10.0, 11.7]);
+        assert_eq!(decide(&loose, 0, 3, &RULE), Decision::More(1));
+        let mut xs = vec![8.3, 10.0, 11.7];
+        for queued in 4..12 {
+            xs.push(if queued % 2 == 0 { 8.3 } else { 11.7 });
+            assert_eq!(
+                decide(&summary(&xs), 0, queued, &RULE),
+                Decision::More(1),
+                "{queued} queued"
+            );
+        }
+        xs.push(10.0);
+        assert_eq!(decide(&summary(&xs), 0, 12, &RULE), Decision::Exhausted);
+        // met as soon as the first n meet it: 12 values within ±0.5 of 10 (h ≈ 2.6%)
+        let settled: Vec<f64> = (0..12).map(|i| 9.5 + (i % 3) as f64 * 0.5).collect();
+        let first_met = (3..=12)
+            .find(|&n| decide(&summary(&settled[..n]), 0, n, &RULE) == Decision::Met)
+            .expect("met by 12");
+        assert!(
+            !target_met(&summary(&settled[..first_met - 1]), &RULE),
+            "met at {first_met} but already before"
+        );
+        // nothing is decided while replicates run
+        assert_eq!(decide(&loose, 2, 5, &RULE), Decision::Wait);
+        assert_eq!(decide(&loose, 0, 12, &RULE), Decision::Exhausted);
+    }
+
+    #[test]
+    fn a_planned_step_queues_what_the_scatter_asks_for_at_once() {
         // 17% scatter (s = 1.7 at mean 10): n* ≥ (t(n* − 1) · 1.7 / 0.5)², more than 12
         let loose = summary(&[8.3, 10.0, 11.7]);
-        let Decision::More(k) = decide(&loose, 0, 3, &RULE) else {
-            panic!("{:?}", decide(&loose, 0, 3, &RULE));
-        };
-        assert_eq!(k, 9, "capped at max − queued: 12 − 3");
+        assert_eq!(
+            decide(&loose, 0, 3, &PLANNED),
+            Decision::More(9),
+            "capped at max − queued: 12 − 3"
+        );
         // 5.8% scatter (s = 0.58 at mean 10): t(7) · 1.16 / √8 = 0.970 ≤ 1 at n* = 8, where
         // t(6) · 1.16 / √7 = 1.073 at 7; the present t(2) would have asked for
         // (4.303 · 1.16)² = 25, capped at 12
         let middling = summary(&[9.42, 10.0, 10.58]);
-        assert_eq!(decide(&middling, 0, 3, &RULE), Decision::More(5));
-        // nothing is decided while replicates run
-        assert_eq!(decide(&loose, 2, 5, &RULE), Decision::Wait);
-        assert_eq!(decide(&loose, 0, 12, &RULE), Decision::Exhausted);
+        assert_eq!(decide(&middling, 0, 3, &PLANNED), Decision::More(5));
+        assert_eq!(decide(&middling, 0, 3, &RULE), Decision::More(1));
+        // a plan that fell short is planned again from the scatter of all its seeds:
+        // s = 0.741 at 8 seeds (h 6.2%) asks for 11
+        let short = summary(&[9.2, 10.0, 10.8, 9.2, 10.0, 10.8, 9.2, 10.8]);
+        assert!(!target_met(&short, &PLANNED));
+        assert_eq!(decide(&short, 0, 8, &PLANNED), Decision::More(3));
     }
 
     #[test]
@@ -146,12 +216,16 @@ mod tests {
 
     #[test]
     fn fewer_than_min_or_no_scatter_estimate_still_asks() {
-        // a failed seed left two finished: below min, one more at least
-        let two = summary(&[10.0, 10.01]);
-        assert_eq!(decide(&two, 0, 3, &RULE), Decision::More(1));
-        let none = summary(&[]);
-        assert_eq!(decide(&none, 0, 3, &RULE), Decision::More(3));
-        let zero_mean = summary(&[-1.0, 0.0, 1.0]);
-        assert!(matches!(decide(&zero_mean, 0, 3, &RULE), Decision::More(_)));
+        for rule in [RULE, PLANNED] {
+            // a failed seed left two finished: back to min
+            let two = summary(&[10.0, 10.01]);
+            assert_eq!(decide(&two, 0, 3, &rule), Decision::More(1));
+            // all three failed: min again, within max
+            let none = summary(&[]);
+            assert_eq!(decide(&none, 0, 3, &rule), Decision::More(3));
+            assert_eq!(decide(&none, 0, 11, &rule), Decision::More(1));
+            let zero_mean = summary(&[-1.0, 0.0, 1.0]);
+            assert_eq!(decide(&zero_mean, 0, 3, &rule), Decision::More(1));
+        }
     }
 }

@@ -273,6 +273,7 @@ impl TargetArgs {
             rel_ci,
             min: self.min_seeds,
             max: self.min_seeds,
+            step: Default::default(),
         };
         replicates.check_rule().map_err(|e| {
             let flag = match e.field.as_str() {
