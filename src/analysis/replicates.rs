@@ -99,14 +99,24 @@ pub fn decide(done: &Summary, open: usize, queued_total: usize, rule: &Rule) -> 
     let wanted = match rule.step {
         Step::One => done.count + 1,
         // what the present scatter says n must be; one more when it cannot say
-        Step::Planned => match (done.mean, done.std) {
-            (Some(mean), Some(sd)) if mean != 0.0 => {
-                seeds_needed(sd / (rule.rel_ci * mean.abs()), rule.max)
-            }
-            _ => done.count + 1,
-        },
+        Step::Planned => seeds_wanted(done, rule).map_or(done.count + 1, |n| n.min(rule.max)),
     };
     Decision::More(wanted.saturating_sub(done.count).clamp(1, room))
+}
+
+/// Most seeds [`seeds_wanted`] reports: a scatter that asks for more reads as this many.
+pub const SEEDS_WANTED_CAP: usize = 1000;
+
+/// The seeds the present scatter of `s` says the rule's target needs, at least `min`
+/// ([`seeds_needed`] up to [`SEEDS_WANTED_CAP`], not capped at `max`); `None` without a
+/// scatter (fewer than two values) or with a zero mean.
+pub fn seeds_wanted(s: &Summary, rule: &Rule) -> Option<usize> {
+    match (s.mean, s.std) {
+        (Some(mean), Some(sd)) if mean != 0.0 => {
+            Some(seeds_needed(sd / (rule.rel_ci * mean.abs()), SEEDS_WANTED_CAP).max(rule.min))
+        }
+        _ => None,
+    }
 }
 
 /// The least n ≥ 2 with t(0.975, n − 1) · ratio / √n ≤ 1, where ratio = s / (rel_ci |x̄|):
@@ -212,6 +222,13 @@ mod tests {
         assert_eq!(seeds_needed(1.16, 100), 8);
         assert_eq!(seeds_needed(50.0, 12), 12, "none up to max: max");
         assert_eq!(seeds_needed(f64::NAN, 12), 12);
+        // what a table row reports: not capped at max, at least min, none without scatter
+        let loose = summary(&[8.3, 10.0, 11.7]);
+        assert_eq!(seeds_wanted(&loose, &RULE), Some(seeds_needed(3.4, 1000)));
+        assert!(seeds_wanted(&loose, &RULE).unwrap() > RULE.max);
+        let tight = summary(&[9.9, 10.0, 10.1]);
+        assert_eq!(seeds_wanted(&tight, &RULE), Some(RULE.min));
+        assert_eq!(seeds_wanted(&summary(&[10.0]), &RULE), None);
     }
 
     #[test]

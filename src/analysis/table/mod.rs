@@ -100,6 +100,11 @@ pub struct GroupStats {
     /// ([`crate::analysis::replicates::target_met`]); set by whoever knows the rule.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target_met: Option<bool>,
+    /// For a row that misses its target: the seeds its present scatter says the target needs
+    /// ([`crate::analysis::replicates::seeds_wanted`]; may exceed the sweep's `max`), so that
+    /// a user sees how far off a point is, not only that it is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seeds_wanted: Option<usize>,
 }
 
 impl FieldTable {
@@ -131,11 +136,16 @@ fn mark_targets<'a>(
     summary_of: impl Fn(&GroupStats) -> &Summary,
     rule: &crate::analysis::replicates::Rule,
 ) {
+    use crate::analysis::replicates::{seeds_wanted, target_met};
     for stats in rows {
-        stats.target_met = Some(crate::analysis::replicates::target_met(
-            summary_of(stats),
-            rule,
-        ));
+        let summary = summary_of(stats);
+        let met = target_met(summary, rule);
+        stats.seeds_wanted = if met {
+            None
+        } else {
+            seeds_wanted(summary, rule)
+        };
+        stats.target_met = Some(met);
     }
 }
 
@@ -172,6 +182,7 @@ impl GroupStats {
                 })
                 .collect(),
             target_met: None,
+            seeds_wanted: None,
         }
     }
 }
@@ -714,6 +725,45 @@ mod tests {
         assert!(md.contains("## Series: material.friction_pp=0.3"));
         let json: Value = serde_json::from_str(&by_radius.to_json().unwrap()).unwrap();
         assert_eq!(json["field"], "intruder.radius");
+    }
+
+    #[test]
+    fn rows_short_of_their_target_say_how_many_seeds_their_scatter_asks_for() {
+        use crate::analysis::replicates::{seeds_wanted, Rule, Step};
+        // three noisy seeds at two μ (K scatters by 0.06%): K within ±0.02% is missed, within
+        // ±50% met
+        let runs: Vec<RunSummary> = [0.2, 0.8]
+            .iter()
+            .flat_map(|&mu| (1..=3).map(move |seed| eq10_run(mu, seed, 0.05, 0.02)))
+            .collect();
+        let rule = |rel_ci| Rule {
+            rel_ci,
+            min: 3,
+            max: 12,
+            step: Step::One,
+        };
+        let mut t = k_mu_table(&runs);
+        t.mark_targets(|g| &g.k_lg, &rule(0.0002));
+        for row in &t.series[0].rows {
+            assert_eq!(row.stats.target_met, Some(false), "{row:?}");
+            let wanted = row.stats.seeds_wanted.expect("a scatter of three");
+            assert_eq!(Some(wanted), seeds_wanted(&row.stats.k_lg, &rule(0.0002)));
+            assert!(wanted > 3, "{row:?}");
+        }
+        let md = t.to_markdown();
+        let wanted = t.series[0].rows[0].stats.seeds_wanted.unwrap();
+        assert!(
+            md.contains(&format!(
+                "target not met with 3 seeds (its present scatter asks for {wanted})"
+            )),
+            "{md}"
+        );
+        let json: Value = serde_json::from_str(&t.to_json().unwrap()).unwrap();
+        assert_eq!(json["series"][0]["rows"][0]["seeds_wanted"], wanted);
+        // met: nothing wanted
+        t.mark_targets(|g| &g.k_lg, &rule(0.5));
+        let row = &t.series[0].rows[0].stats;
+        assert_eq!((row.target_met, row.seeds_wanted), (Some(true), None));
     }
 
     #[test]

@@ -159,7 +159,18 @@ fn row_notes(row: &str, stats: &GroupStats) -> Vec<String> {
         .collect();
     match stats.target_met {
         Some(true) => out.push(format!("{row}: target met with {} seeds", stats.n_runs)),
-        Some(false) => out.push(format!("{row}: target not met with {} seeds", stats.n_runs)),
+        Some(false) => out.push(match stats.seeds_wanted {
+            Some(n) => format!(
+                "{row}: target not met with {} seeds (its present scatter asks for {}{n})",
+                stats.n_runs,
+                if n >= crate::analysis::replicates::SEEDS_WANTED_CAP {
+                    "≥ "
+                } else {
+                    ""
+                }
+            ),
+            None => format!("{row}: target not met with {} seeds", stats.n_runs),
+        }),
         None => {}
     }
     out
