@@ -98,8 +98,9 @@ pub fn decide(done: &Summary, open: usize, queued_total: usize, rule: &Rule) -> 
     }
     let wanted = match rule.step {
         Step::One => done.count + 1,
-        // what the present scatter says n must be; one more when it cannot say
-        Step::Planned => seeds_wanted(done, rule).map_or(done.count + 1, |n| n.min(rule.max)),
+        // what the present scatter says n must be (the clamp below keeps it within max);
+        // one more when it cannot say
+        Step::Planned => seeds_wanted(done, rule).unwrap_or(done.count + 1),
     };
     Decision::More(wanted.saturating_sub(done.count).clamp(1, room))
 }
