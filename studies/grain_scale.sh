@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The grain-scale study (docs/grain-scale.md): jobs/grain-scale.toml, the precision study's
+# bed with grains 1.5 times larger (R/d_mean 2.05 against 3.08), at mu 0.2 and 0.6, seeds
+# 1-10. A server on an SQLite file in studies/grain-scale/, two one-thread workers.
+#
+#   studies/grain_scale.sh run       run the job; stops with Ctrl-C or kill, and a later
+#                                    `run` goes on where it stopped
+#   studies/grain_scale.sh report    a report server loaded from results.sql (no worker):
+#                                    writes docs/grain-scale/: status, the K(mu) table, and
+#                                    the same table of the precision study's runs at the
+#                                    same mu and seeds (its results.sql loaded beside)
+#   studies/grain_scale.sh snapshot  write the finished results to studies/grain-scale/results.sql
+#
+# Server, results.sql, workers: studies/lib.sh. DS=/path/to/demsweep uses another binary.
+cd "$(dirname "$0")/.."
+DIR=studies/grain-scale
+PORT=${PORT:-18443}
+source studies/lib.sh
+OUT=docs/grain-scale
+
+case "${1:-run}" in
+  run)
+    start_server
+    submit jobs/grain-scale.toml grain-scale ""
+    work grain-scale
+    ;;
+  snapshot)
+    snapshot
+    ;;
+  report)
+    start_report_server
+    # the reference: the precision study's runs of the same mu and seeds, from its results.sql
+    RESULTS=studies/precision/results.sql import_results
+    mkdir -p "$OUT"
+    coarse=$("$DS" submit jobs/grain-scale.toml | tail -1)
+    narrow jobs/precision-fixed12.toml grain-scale-reference "1, 2, 3, 4, 5, 6, 7, 8, 9, 10" \
+      | sed 's/^"material.friction_pp" = \[.*\]/"material.friction_pp" = [0.2, 0.6]/' \
+      > "$DIR/report-reference.toml"
+    reference=$("$DS" submit "$DIR/report-reference.toml" | tail -1)
+    "$DS" status "$coarse" > "$OUT/status.txt" || true
+    "$DS" status "$reference" > "$OUT/status-reference.txt" || true
+    "$DS" table k-mu --sweep "$coarse" --format md > "$OUT/kmu-coarse.md"
+    "$DS" table k-mu --sweep "$reference" --format md > "$OUT/kmu-reference.md"
+    "$DS" table k-mu --sweep "$coarse" --format csv > "$OUT/kmu-coarse.csv"
+    "$DS" table k-mu --sweep "$reference" --format csv > "$OUT/kmu-reference.csv"
+    echo "$OUT/: $(ls "$OUT" | tr '\n' ' ')"
+    ;;
+  *) echo "usage: $0 run|report|snapshot" >&2; exit 2;;
+esac
