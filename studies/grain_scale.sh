@@ -8,7 +8,8 @@
 #   studies/grain_scale.sh report    a report server loaded from results.sql (no worker):
 #                                    writes docs/grain-scale/: status, the K(mu) table, and
 #                                    the same table of the precision study's runs at the
-#                                    same mu and seeds (its results.sql loaded beside)
+#                                    same mu and seeds (its results.sql loaded beside),
+#                                    and compare.md (studies/grain_scale_compare.py)
 #   studies/grain_scale.sh snapshot  write the finished results to studies/grain-scale/results.sql
 #
 # Server, results.sql, workers: studies/lib.sh. DS=/path/to/demsweep uses another binary.
@@ -43,6 +44,7 @@ case "${1:-run}" in
     "$DS" table k-mu --sweep "$reference" --format md > "$OUT/kmu-reference.md"
     "$DS" table k-mu --sweep "$coarse" --format csv > "$OUT/kmu-coarse.csv"
     "$DS" table k-mu --sweep "$reference" --format csv > "$OUT/kmu-reference.csv"
+    python3 studies/grain_scale_compare.py "$OUT/kmu-coarse.csv" "$OUT/kmu-reference.csv" > "$OUT/compare.md"
     echo "$OUT/: $(ls "$OUT" | tr '\n' ' ')"
     ;;
   *) echo "usage: $0 run|report|snapshot" >&2; exit 2;;
