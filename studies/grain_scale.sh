@@ -8,7 +8,7 @@
 #   studies/grain_scale.sh report    a report server loaded from results.sql (no worker):
 #                                    writes docs/grain-scale/: status, the K(mu) table, and
 #                                    the same table of the precision study's runs at the
-#                                    same mu and seeds (its results.sql loaded beside),
+#                                    same mu (its 12 seeds, from its results.sql),
 #                                    and compare.md (studies/grain_scale_compare.py)
 #   studies/grain_scale.sh snapshot  write the finished results to studies/grain-scale/results.sql
 #
@@ -29,21 +29,26 @@ case "${1:-run}" in
     snapshot
     ;;
   report)
-    start_report_server
-    # the reference: the precision study's runs of the same mu and seeds, from its results.sql
-    RESULTS=studies/precision/results.sql import_results
     mkdir -p "$OUT"
-    coarse=$("$DS" submit jobs/grain-scale.toml | tail -1)
-    narrow jobs/precision-fixed12.toml grain-scale-reference "1, 2, 3, 4, 5, 6, 7, 8, 9, 10" \
+    narrow jobs/precision-fixed12.toml grain-scale-reference "" \
       | sed 's/^"material.friction_pp" = \[.*\]/"material.friction_pp" = [0.2, 0.6]/' \
       > "$DIR/report-reference.toml"
-    reference=$("$DS" submit "$DIR/report-reference.toml" | tail -1)
+    # the reference: the precision study's runs at the same mu (seeds 1-12), on a report
+    # server of its own loaded from that study's results.sql (two studies' results.sql
+    # number their rows alike, so they do not share a database)
+    (
+      DIR=studies/precision RESULTS=studies/precision/results.sql PORT=$((PORT + 10))
+      start_report_server
+      reference=$("$DS" submit "studies/grain-scale/report-reference.toml" | tail -1)
+      "$DS" status "$reference" > "$OUT/status-reference.txt" || true
+      "$DS" table k-mu --sweep "$reference" --format md > "$OUT/kmu-reference.md"
+      "$DS" table k-mu --sweep "$reference" --format csv > "$OUT/kmu-reference.csv"
+    )
+    start_report_server
+    coarse=$("$DS" submit jobs/grain-scale.toml | tail -1)
     "$DS" status "$coarse" > "$OUT/status.txt" || true
-    "$DS" status "$reference" > "$OUT/status-reference.txt" || true
     "$DS" table k-mu --sweep "$coarse" --format md > "$OUT/kmu-coarse.md"
-    "$DS" table k-mu --sweep "$reference" --format md > "$OUT/kmu-reference.md"
     "$DS" table k-mu --sweep "$coarse" --format csv > "$OUT/kmu-coarse.csv"
-    "$DS" table k-mu --sweep "$reference" --format csv > "$OUT/kmu-reference.csv"
     python3 studies/grain_scale_compare.py "$OUT/kmu-coarse.csv" "$OUT/kmu-reference.csv" > "$OUT/compare.md"
     echo "$OUT/: $(ls "$OUT" | tr '\n' ' ')"
     ;;
