@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The grain-scale study (docs/grain-scale.md): jobs/grain-scale.toml, the precision study's
 # bed with grains 1.5 times larger (R/d_mean 2.05 against 3.08), at mu 0.2 and 0.6, seeds
-# 1-10. A server on an SQLite file in studies/grain-scale/, two one-thread workers.
+# 1-20. A server on an SQLite file in studies/grain-scale/, two one-thread workers.
 #
 #   studies/grain_scale.sh run       run the job; stops with Ctrl-C or kill, and a later
 #                                    `run` goes on where it stopped
