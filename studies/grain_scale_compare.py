@@ -11,21 +11,12 @@ import csv
 import math
 import sys
 
+from tstats import two_sided_p
+
 
 def rows(path):
     with open(path) as f:
         return {float(r["mu_pp [1]"]): r for r in csv.DictReader(f) if r["series"] == "all"}
-
-
-def t_two_sided_p(t, df):
-    """Two-sided p of Student's t with df degrees of freedom (Simpson on the density)."""
-    t = abs(t)
-    c = math.exp(math.lgamma((df + 1) / 2) - math.lgamma(df / 2)) / math.sqrt(df * math.pi)
-    f = lambda x: c * (1 + x * x / df) ** (-(df + 1) / 2)  # noqa: E731
-    steps = 2000
-    h = t / steps
-    s = f(0) + f(t) + sum((4 if i % 2 else 2) * f(i * h) for i in range(1, steps))
-    return max(0.0, 1 - 2 * s * h / 3)
 
 
 def main():
@@ -42,7 +33,7 @@ def main():
         vc, vr = sc * sc / nc, sr * sr / nr
         se = math.sqrt(vc + vr)
         df = (vc + vr) ** 2 / (vc * vc / (nc - 1) + vr * vr / (nr - 1))
-        p = t_two_sided_p((Kc - Kr) / se, df)
+        p = two_sided_p((Kc - Kr) / se, df)
         print(f"| {mu:g} | {nr}, {kr:.2f} ± {float(r['k_std [1]']):.2f}, {Kr:.3f} ± {sr:.3f} "
               f"| {nc}, {kc:.2f} ± {float(c['k_std [1]']):.2f}, {Kc:.3f} ± {sc:.3f} "
               f"| {kc / kr:.3f} | {Kc - Kr:+.3f} ± {se:.3f} | {p:.3f} |")

@@ -17,20 +17,14 @@ import math
 import random
 import sys
 
-# t(0.975, df) for df = 1..99 would need a library; the rule needs df = min - 1 .. max - 1
-T975 = {
-    1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306,
-    9: 2.262, 10: 2.228, 11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145, 15: 2.131,
-    16: 2.120, 17: 2.110, 18: 2.101, 19: 2.093,
-}
-
+from tstats import t95
 
 def interval(xs):
     """Mean and Student-t 95% half-width of the mean of xs."""
     n = len(xs)
     mean = sum(xs) / n
     s = math.sqrt(sum((x - mean) ** 2 for x in xs) / (n - 1))
-    return mean, T975[n - 1] * s / math.sqrt(n)
+    return mean, t95(n - 1) * s / math.sqrt(n)
 
 
 def stopped_point(draw, rel_ci, lo, hi):
