@@ -19,6 +19,13 @@ PORT=${PORT:-18443}
 source studies/lib.sh
 OUT=docs/grain-scale
 
+# The status of sweep $1 into $OUT/$2, and its K(mu) table into $OUT/kmu-$3.md and .csv.
+tables() {
+  "$DS" status "$1" > "$OUT/$2" || true
+  "$DS" table k-mu --sweep "$1" --format md > "$OUT/kmu-$3.md"
+  "$DS" table k-mu --sweep "$1" --format csv > "$OUT/kmu-$3.csv"
+}
+
 case "${1:-run}" in
   run)
     start_server
@@ -40,15 +47,11 @@ case "${1:-run}" in
       DIR=studies/precision RESULTS=studies/precision/results.sql PORT=$((PORT + 10))
       start_report_server
       reference=$("$DS" submit "studies/grain-scale/report-reference.toml" | tail -1)
-      "$DS" status "$reference" > "$OUT/status-reference.txt" || true
-      "$DS" table k-mu --sweep "$reference" --format md > "$OUT/kmu-reference.md"
-      "$DS" table k-mu --sweep "$reference" --format csv > "$OUT/kmu-reference.csv"
+      tables "$reference" status-reference.txt reference
     )
     start_report_server
     coarse=$("$DS" submit jobs/grain-scale.toml | tail -1)
-    "$DS" status "$coarse" > "$OUT/status.txt" || true
-    "$DS" table k-mu --sweep "$coarse" --format md > "$OUT/kmu-coarse.md"
-    "$DS" table k-mu --sweep "$coarse" --format csv > "$OUT/kmu-coarse.csv"
+    tables "$coarse" status.txt coarse
     python3 studies/grain_scale_compare.py "$OUT/kmu-coarse.csv" "$OUT/kmu-reference.csv" > "$OUT/compare.md"
     echo "$OUT/: $(ls "$OUT" | tr '\n' ' ')"
     ;;
