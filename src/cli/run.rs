@@ -316,12 +316,14 @@ enum Prepare {
 
 /// The `--trace-settle` line of the rest check just made by `builder`: `then` holds the
 /// positions at the check before (by id), `pours` the pour count before this check, `d_min`
-/// the smallest diameter (m). A check that poured again shows no displacements (`-`).
+/// the smallest diameter (m), `wall_s` the wall-clock time of the check's interval (s). A
+/// check that poured again shows no displacements (`-`).
 fn trace_line(
     builder: &demsweep::dem::bed::BedBuilder,
     then: &[demsweep::dem::vec3::Vec3],
     pours: u32,
     d_min: f64,
+    wall_s: f64,
 ) -> String {
     let shares = builder.kinetic_energy_shares(&[10, 100]);
     let (moved_small, moved_large) = match builder.moved_shares(then, &[1e-3 * d_min, 0.1 * d_min])
@@ -331,13 +333,15 @@ fn trace_line(
     };
     format!(
         "settle steps={} pours={} ke_over_pe={:.3e} top10_share={:.3} top100_share={:.3} \
-         com_share={:.3} moved_1e-3dmin_share={moved_small} moved_0.1dmin_share={moved_large}",
+         com_share={:.3} moved_1e-3dmin_share={moved_small} moved_0.1dmin_share={moved_large} \
+         rebuilds={} wall_s={wall_s:.2}",
         builder.steps(),
         builder.pours(),
         builder.ke_over_pe(),
         shares[0],
         shares[1],
-        builder.centre_of_mass_share()
+        builder.centre_of_mass_share(),
+        builder.rebuilds()
     )
 }
 
@@ -362,9 +366,11 @@ fn bench_on(
         let mut then = builder.positions_by_id();
         loop {
             let pours = builder.pours();
+            let t_check = Instant::now();
             let phase = builder.advance();
             if prepare == Prepare::Traced {
-                println!("{}", trace_line(&builder, &then, pours, d_min));
+                let wall_s = t_check.elapsed().as_secs_f64();
+                println!("{}", trace_line(&builder, &then, pours, d_min, wall_s));
                 then = builder.positions_by_id();
             }
             if phase == demsweep::dem::bed::Phase::Done {

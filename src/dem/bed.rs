@@ -832,6 +832,11 @@ impl BedBuilder {
         )
     }
 
+    /// Neighbour-list rebuilds of the current pour's world so far.
+    pub fn rebuilds(&self) -> u64 {
+        self.world.rebuilds
+    }
+
     /// How many times the bed has been poured (or placed by the front) so far.
     pub fn pours(&self) -> u32 {
         match &self.source {
