@@ -17,6 +17,14 @@
 //! a grain's use as a partner and its own gather, where two passes over the whole bed would
 //! stream it twice (at 200,000 grains the bed no longer fits in cache).
 //!
+//! Prefetch: the sweep's first reads of a grain's state are as the partner of a row `reach`
+//! rows before its own, and the list's per-pair arrays are read row by row; both are
+//! streams, but too many at once (a dozen arrays, three places in the grain order) for the
+//! hardware prefetcher to follow. Each row asks the cache for the state of the grain
+//! entering the window ([`GRAIN_AHEAD`] past `i + reach`) and for the per-pair data of the row
+//! [`ROWS_AHEAD`] on, the loads that `perf annotate` found waiting at 200,000 grains. A
+//! prefetch changes no value.
+//!
 //! Parallel: the grains are split into contiguous ranges, one per thread, each at least two
 //! reaches long, with shares of the work that follow the threads' measured speeds
 //! ([`Split`]: a slow core gets fewer grains). A range's last `reach` rows (its tail) list
@@ -41,6 +49,27 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 /// range sums its first and last `reach` grains from per-pair slots, out of the one-pass
 /// order; one per thread measured fastest).
 const RANGES_PER_THREAD: usize = 1;
+
+/// How far past the window's leading edge (`i + reach`) row `i` prefetches a grain's state,
+/// grains: enough to cover a memory latency at about 100 ns a row (8 to 160 measured alike).
+const GRAIN_AHEAD: usize = 24;
+/// How many rows ahead row `i` prefetches the per-pair data.
+const ROWS_AHEAD: usize = 8;
+
+/// Asks the cache for the line holding `slice[k]` (a hint: nothing is read, and a `k` past
+/// the end is harmless).
+#[inline(always)]
+fn prefetch<T>(slice: &[T], k: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        // SAFETY: a prefetch never faults and reads nothing; `wrapping_add` keeps the address
+        // arithmetic defined past the end.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(slice.as_ptr().wrapping_add(k).cast::<i8>()) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (slice, k);
+}
 
 /// Everything the sweep reads, and the shared state it updates.
 pub(crate) struct PassCtx<'a> {
@@ -225,6 +254,22 @@ impl<'a> SharedState<'a> {
                 self.omega.add(i).read(),
             )
         }
+    }
+
+    /// Asks the cache for grain `i`'s position, velocity and spin (a hint, see
+    /// [`prefetch`]; an `i` past the grains is harmless).
+    #[inline(always)]
+    fn prefetch(self, i: usize) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            for p in [self.pos, self.vel, self.omega] {
+                // SAFETY: as in [`prefetch`].
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(i).cast::<i8>().cast_const()) };
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = i;
     }
 
     /// Sets grain `i`'s state.
@@ -723,6 +768,18 @@ fn sweep_rows(
         }
         // SAFETY: i is a row of this range and its partners are grains (`run_force_pass`'s
         // contract); none of them is gathered yet: no task writes them now.
+        let entering = i + ctx.reach + GRAIN_AHEAD;
+        ctx.state.prefetch(entering);
+        prefetch(ctx.radius, entering);
+        let ahead = ctx.offsets[(i + ROWS_AHEAD).min(ctx.offsets.len() - 1)] as usize;
+        prefetch(ctx.partner, ahead);
+        prefetch(ctx.equivalents, ahead);
+        // (slots count from the range's first pair, and `ahead` is not before it)
+        let ahead_slot = ahead - pair_base;
+        prefetch(slots.touched, ahead_slot);
+        // a row's springs (about 4 × 24 bytes) span two lines or three
+        prefetch(slots.history, ahead_slot);
+        prefetch(slots.history, ahead_slot + 3);
         let xi = unsafe { ctx.state.pos(i) };
         let ri = ctx.radius[i];
         // the row's sums start here, before any batch holding its contacts is flushed
