@@ -39,7 +39,9 @@
 use super::contact::{contact_physics, hertz_mindlin, relative_velocity_body, sphere_plane, Laws};
 use super::intruder::Intruder;
 use super::lanes::{pair_law, Batch, LANES};
-use super::neighbors::{BodyOut, PairEquivalents, PairOut, Wall, INTRUDER};
+use super::neighbors::{
+    ring_len, BodyOut, GrainSums, PairEquivalents, PairOut, Wall, FLUSH_ROWS, INTRUDER,
+};
 use super::vec3::Vec3;
 use std::marker::PhantomData;
 use std::ops::Range;
@@ -121,13 +123,14 @@ pub(crate) struct PassSlots<'a> {
     pub history: &'a mut [Vec3],
     /// Whether each pair touched in this pass.
     pub touched: &'a mut [bool],
-    /// Per grain: the force (N) and n × F_t (N) of its own row.
+    /// Per grain: the force (N) and n × F_t (N) of its own row, for the grains summed from
+    /// the pair slots (a range's first and last `reach`).
     pub row_force: &'a mut [Vec3],
     pub row_cross: &'a mut [Vec3],
-    /// Per grain: the running sums, gravity minus the forces of lower rows (N) and their
-    /// n × F_t (N).
-    pub run_force: &'a mut [Vec3],
-    pub run_cross: &'a mut [Vec3],
+    /// The sums of the grains gathered from running sums, in a ring per range
+    /// ([`ring_len`] entries, grain i at i & (len − 1)): the live ones are a few thousand
+    /// grains, which stay in cache where a whole array's fresh lines would come from memory.
+    pub ring: &'a mut [GrainSums],
     /// Per grain: the total force (N) and torque (N·m), written when the run ends.
     pub force: &'a mut [Vec3],
     pub torque: &'a mut [Vec3],
@@ -144,13 +147,13 @@ impl PassSlots<'_> {
         rows_at: usize,
         pairs_at: usize,
         bodies_at: usize,
+        ring_at: usize,
     ) -> (PassSlots<'_>, PassSlots<'_>) {
         let (h1, h2) = self.history.split_at_mut(pairs_at);
         let (t1, t2) = self.touched.split_at_mut(pairs_at);
         let (rf1, rf2) = self.row_force.split_at_mut(rows_at);
         let (rc1, rc2) = self.row_cross.split_at_mut(rows_at);
-        let (sf1, sf2) = self.run_force.split_at_mut(rows_at);
-        let (sc1, sc2) = self.run_cross.split_at_mut(rows_at);
+        let (s1, s2) = self.ring.split_at_mut(ring_at);
         let (f1, f2) = self.force.split_at_mut(rows_at);
         let (q1, q2) = self.torque.split_at_mut(rows_at);
         let (o1, o2) = self.body_out.split_at_mut(bodies_at);
@@ -161,8 +164,7 @@ impl PassSlots<'_> {
                 touched: t1,
                 row_force: rf1,
                 row_cross: rc1,
-                run_force: sf1,
-                run_cross: sc1,
+                ring: s1,
                 force: f1,
                 torque: q1,
                 body_out: o1,
@@ -173,8 +175,7 @@ impl PassSlots<'_> {
                 touched: t2,
                 row_force: rf2,
                 row_cross: rc2,
-                run_force: sf2,
-                run_cross: sc2,
+                ring: s2,
                 force: f2,
                 torque: q2,
                 body_out: o2,
@@ -359,6 +360,11 @@ pub(crate) unsafe fn run_force_pass(
         "the sweep's lists do not match {n} grains and {pairs} pairs"
     );
     let ranges = parallel_ranges(n, ctx.reach, rayon::current_num_threads());
+    assert_eq!(
+        slots.ring.len(),
+        ranges * ring_len(ctx.reach),
+        "the sweep's rings do not match {ranges} ranges"
+    );
     split.plan(ctx, n, ranges);
     let edges = Edges {
         left: None,
@@ -569,7 +575,8 @@ fn sweep(
     let edge = AtomicBool::new(false);
     let (right_started, right_finished) = (AtomicBool::new(false), AtomicBool::new(false));
     let (left, right) = {
-        let (mut s1, mut s2) = slots.split_at(mid - rows.start, pairs_at, bodies_at);
+        let ring_at = (mid_range - ranges.start) * ring_len(ctx.reach);
+        let (mut s1, mut s2) = slots.split_at(mid - rows.start, pairs_at, bodies_at, ring_at);
         let left_edges = Edges {
             left: edges.left,
             right: Some(&edge),
@@ -745,9 +752,12 @@ fn sweep_rows(
     }
     let pair_base = ctx.offsets[row_base] as usize;
     // A running sum starts (from gravity) before the first row that can reach its grain.
+    let mask = slots.ring.len() - 1;
+    debug_assert!(slots.ring.len().is_power_of_two());
     let start_sum = |slots: &mut PassSlots, j: usize| {
-        slots.run_force[j - row_base] = ctx.gravity * ctx.mass[j];
-        slots.run_cross[j - row_base] = Vec3::ZERO;
+        let sums = &mut slots.ring[j & mask];
+        sums.run_force = ctx.gravity * ctx.mass[j];
+        sums.run_cross = Vec3::ZERO;
     };
     for j in zone.start..zone.end.min(rows.start + ctx.reach + 1) {
         start_sum(slots, j);
@@ -771,6 +781,13 @@ fn sweep_rows(
         let entering = i + ctx.reach + GRAIN_AHEAD;
         ctx.state.prefetch(entering);
         prefetch(ctx.radius, entering);
+        // its mass starts its running sum `reach` rows before its gather
+        prefetch(ctx.mass, entering);
+        // what the gather reads of grain i + ROWS_AHEAD alone
+        let gathered_ahead = i + ROWS_AHEAD;
+        prefetch(ctx.inv_mass, gathered_ahead);
+        prefetch(ctx.inv_inertia, gathered_ahead);
+        prefetch(ctx.ref_pos, gathered_ahead);
         let ahead = ctx.offsets[(i + ROWS_AHEAD).min(ctx.offsets.len() - 1)] as usize;
         prefetch(ctx.partner, ahead);
         prefetch(ctx.equivalents, ahead);
@@ -783,8 +800,23 @@ fn sweep_rows(
         let xi = unsafe { ctx.state.pos(i) };
         let ri = ctx.radius[i];
         // the row's sums start here, before any batch holding its contacts is flushed
-        slots.row_force[i - row_base] = Vec3::ZERO;
-        slots.row_cross[i - row_base] = Vec3::ZERO;
+        if zone.contains(&i) {
+            // the ring holds grains up to FLUSH_ROWS rows back: flush a batch that would
+            // keep one longer (a loose bed's rows close few contacts; the same sums result)
+            if i >= gathered + FLUSH_ROWS {
+                let ready = gathered..i;
+                gathered = i;
+                let d2 = flush(ctx, row_base, &zone, &mut closed, n_closed, slots, ready);
+                max_disp2 = max_disp2.max(d2);
+                n_closed = 0;
+            }
+            let sums = &mut slots.ring[i & mask];
+            sums.row_force = Vec3::ZERO;
+            sums.row_cross = Vec3::ZERO;
+        } else {
+            slots.row_force[i - row_base] = Vec3::ZERO;
+            slots.row_cross[i - row_base] = Vec3::ZERO;
+        }
         for p in ctx.offsets[i] as usize..ctx.offsets[i + 1] as usize {
             let j = ctx.partner[p] as usize;
             let slot = p - pair_base;
@@ -867,6 +899,7 @@ fn pair_batch(
 ) {
     // d = x_i − x_j and the radii are in the batch already (from the detection)
     let b = &mut closed.batch;
+    let mask = slots.ring.len() - 1;
     for k in 0..n {
         let slot = closed.slot[k] as usize;
         let i = row_base + closed.row[k] as usize;
@@ -894,8 +927,9 @@ fn pair_batch(
         let cross = Vec3::new(b.cx[k], b.cy[k], b.cz[k]);
         slots.history[slot] = Vec3::new(b.hx[k], b.hy[k], b.hz[k]);
         if zone.contains(&j) {
-            slots.run_force[j - row_base] -= force;
-            slots.run_cross[j - row_base] += cross;
+            let sums = &mut slots.ring[j & mask];
+            sums.run_force -= force;
+            sums.run_cross += cross;
         } else {
             // SAFETY: rev_slot[p] is pair p's slot, and p is in this task's rows.
             unsafe {
@@ -903,8 +937,14 @@ fn pair_batch(
                     .write(ctx.rev_slot[p] as usize, PairOut { force, cross })
             };
         }
-        slots.row_force[row] += force;
-        slots.row_cross[row] += cross;
+        if zone.contains(&(row_base + row)) {
+            let sums = &mut slots.ring[(row_base + row) & mask];
+            sums.row_force += force;
+            sums.row_cross += cross;
+        } else {
+            slots.row_force[row] += force;
+            slots.row_cross[row] += cross;
+        }
     }
 }
 
@@ -924,7 +964,10 @@ fn gather_grain(
     let k = i - row_base;
     let (r, m) = (ctx.radius[i], ctx.mass[i]);
     let (mut f, mut cross) = match sums {
-        Sums::Running => (slots.run_force[k], slots.run_cross[k]),
+        Sums::Running => {
+            let s = slots.ring[i & (slots.ring.len() - 1)];
+            (s.run_force + s.row_force, s.run_cross + s.row_cross)
+        }
         Sums::Slots => {
             let mut f = ctx.gravity * m;
             let mut cross = Vec3::ZERO;
@@ -934,11 +977,9 @@ fn gather_grain(
                 f -= o.force;
                 cross += o.cross;
             }
-            (f, cross)
+            (f + slots.row_force[k], cross + slots.row_cross[k])
         }
     };
-    f += slots.row_force[k];
-    cross += slots.row_cross[k];
     // SAFETY: every row that reads grain i is done; no other task touches it now.
     let (mut pos, mut vel, mut omega) = unsafe { ctx.state.get(i) };
     for q in ctx.body_offsets[i] as usize..ctx.body_offsets[i + 1] as usize {

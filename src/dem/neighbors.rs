@@ -167,6 +167,32 @@ pub struct BodyOut {
     pub rim: bool,
 }
 
+/// The sums a grain's gather adds up, kept while its rows are swept (force-pass scratch): the
+/// running sums of the pairs where it is the upper partner (from gravity) and its own row's.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct GrainSums {
+    /// Gravity minus the forces of the pairs where the grain is the upper partner, N.
+    pub run_force: Vec3,
+    /// Those pairs' summed n × F_t, N.
+    pub run_cross: Vec3,
+    /// The forces of the grain's own row (its pairs with higher partners), N.
+    pub row_force: Vec3,
+    /// Their summed n × F_t, N.
+    pub row_cross: Vec3,
+}
+
+/// The longest a row's batched contacts wait for the lane law, rows: the sweep flushes the
+/// batch early rather than let a grain's sums live longer (beds so loose that 32 contacts
+/// take more rows).
+pub const FLUSH_ROWS: usize = 256;
+
+/// Entries of a range's ring of [`GrainSums`] for a list of reach `reach`: a power of two
+/// (indexed by grain & (len − 1)) that holds every grain from the oldest not yet gathered
+/// (at most [`FLUSH_ROWS`] rows back) to the furthest partner of the current row.
+pub fn ring_len(reach: usize) -> usize {
+    (reach + FLUSH_ROWS + 1).next_power_of_two()
+}
+
 /// Half neighbour list of grain pairs, in CSR form by the lower index.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PairList {
@@ -202,13 +228,10 @@ pub struct PairList {
     /// Scratch of the force pass: per grain, the summed n × F_t of its own row, N.
     #[serde(skip)]
     pub(crate) row_cross: Vec<Vec3>,
-    /// Scratch of the force pass: per grain, gravity minus the forces of the pairs where it
-    /// is the upper partner, summed as the rows go, N.
+    /// Scratch of the force pass: per parallel range, a ring of the sums of the grains it
+    /// gathers from running sums (see `GrainSums`), [`ring_len`] entries each.
     #[serde(skip)]
-    pub(crate) run_force: Vec<Vec3>,
-    /// Scratch of the force pass: per grain, the running sum of those pairs' n × F_t, N.
-    #[serde(skip)]
-    pub(crate) run_cross: Vec<Vec3>,
+    pub(crate) ring: Vec<GrainSums>,
     /// The largest j − i of a listed pair (i, j) (derived).
     #[serde(skip)]
     pub(crate) reach: usize,
@@ -237,8 +260,6 @@ impl PairList {
         self.touched = self.history.iter().map(|h| *h != Vec3::ZERO).collect();
         self.row_force = vec![Vec3::ZERO; n];
         self.row_cross = vec![Vec3::ZERO; n];
-        self.run_force = vec![Vec3::ZERO; n];
-        self.run_cross = vec![Vec3::ZERO; n];
         self.reach = (0..n.min(self.offsets.len().saturating_sub(1)))
             .filter_map(|i| {
                 let end = self.offsets[i + 1] as usize;
@@ -545,8 +566,7 @@ pub fn rebuild(
     old_pairs.row_force = Vec::new();
     old_pairs.touched = Vec::new();
     old_pairs.row_cross = Vec::new();
-    old_pairs.run_force = Vec::new();
-    old_pairs.run_cross = Vec::new();
+    old_pairs.ring = Vec::new();
     old_bodies.out = Vec::new();
     let grains_ref = &*grains;
     let shifts = period.map_or([Vec3::ZERO; 9], |p| p.shifts());

@@ -16,11 +16,14 @@
 
 pub use super::contact::Laws;
 use super::force_pass::{
-    half_kick, run_force_pass, PairOutSlots, PassCtx, PassSlots, SharedState, Split,
+    half_kick, parallel_ranges, run_force_pass, PairOutSlots, PassCtx, PassSlots, SharedState,
+    Split,
 };
 use super::grains::Grains;
 use super::intruder::{Face, Intruder};
-use super::neighbors::{rebuild, BodyList, BodyOut, PairList, Period, Wall, INTRUDER};
+use super::neighbors::{
+    rebuild, ring_len, BodyList, BodyOut, GrainSums, PairList, Period, Wall, INTRUDER,
+};
 use super::vec3::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -226,9 +229,11 @@ impl World {
         // pos, vel, omega, force, torque, ref_pos, row sums (8 × 24); radius, masses,
         // inverses (4 × 8); id (4)
         let grain = n * (8 * 24 + 4 * 8 + 4);
-        // partner, history, out, touched, reverse slot, equivalents; both row offsets;
-        // running sums
-        let pair = self.pairs.len() * (4 + 24 + 48 + 1 + 4 + 16) + 2 * 4 * (n + 1) + 2 * 24 * n;
+        // partner, history, out, touched, reverse slot, equivalents; both row offsets; the
+        // rings of sums
+        let pair = self.pairs.len() * (4 + 24 + 48 + 1 + 4 + 16)
+            + 2 * 4 * (n + 1)
+            + self.pairs.ring.len() * std::mem::size_of::<GrainSums>();
         let body =
             self.bodies.body.len() * (1 + 4 + 24 + std::mem::size_of::<BodyOut>()) + 4 * (n + 1);
         grain + pair + body
@@ -400,6 +405,12 @@ impl World {
         let g = &mut self.grains;
         let n = g.len();
         let pairs = &mut self.pairs;
+        // one ring of sums per parallel range (grown, never shrunk: no allocation per step)
+        let ring =
+            parallel_ranges(n, pairs.reach, rayon::current_num_threads()) * ring_len(pairs.reach);
+        if pairs.ring.len() < ring {
+            pairs.ring.resize(ring, GrainSums::default());
+        }
         let ctx = PassCtx {
             offsets: &pairs.offsets,
             partner: &pairs.partner,
@@ -431,8 +442,7 @@ impl World {
             touched: &mut pairs.touched,
             row_force: &mut pairs.row_force,
             row_cross: &mut pairs.row_cross,
-            run_force: &mut pairs.run_force,
-            run_cross: &mut pairs.run_cross,
+            ring: &mut pairs.ring[..ring],
             force: &mut g.force,
             torque: &mut g.torque,
             body_out: &mut self.bodies.out,
@@ -510,6 +520,113 @@ mod tests {
         );
         assert_eq!(fused.grains, single.grains);
         assert_eq!(fused.springs_by_id(), single.springs_by_id());
+    }
+
+    /// A loose bed, whose rows close so few contacts that a batch of the lane law would span
+    /// more than `FLUSH_ROWS` rows (the sweep then flushes it early, so that the ring of
+    /// sums never wraps onto a grain not yet gathered), still sums every contact once: each
+    /// grain's force is gravity plus the Hertz force of every grain it overlaps, found by
+    /// brute force. At rest with no springs the law is its elastic normal force alone.
+    #[test]
+    fn a_loose_bed_sums_every_contact_once() {
+        use crate::dem::contact::{contact_physics, equivalent_mass, equivalent_radius};
+        use crate::dem::contact::{hertz_mindlin, sphere_sphere};
+        use crate::dem::lanes::LANES;
+        use crate::dem::neighbors::FLUSH_ROWS;
+        // a bed whose rows outnumber a ring: 1,500 rows without a contact would wrap it
+        let spec = crate::spec::RunSpec::from_toml(
+            "[bed]\nwidth = 0.090\nlength = 0.025\nheight = 0.016\nseed = 5\n\
+             [intruder]\nradius = 0.0045\nheight = 0.006\n",
+        )
+        .expect("the test spec is valid");
+        let mut w = crate::dem::bed::BedBuilder::new(&spec).build().world;
+        // every grain 1% smaller, then (in the new grain order) every 8th of the first quarter
+        // 4% larger (well within the skin, so the lists still hold every pair that can touch):
+        // only those touch anything, and the other rows close no contact at all
+        for r in w.grains.radius.iter_mut() {
+            *r *= 0.99;
+        }
+        w.grains.vel.fill(Vec3::ZERO);
+        w.grains.omega.fill(Vec3::ZERO);
+        w.pairs.history.fill(Vec3::ZERO);
+        w.rebuild_now();
+        let n = w.grains.len();
+        assert!(
+            n - n / 4 > ring_len(w.pairs.reach),
+            "{n} grains: too few to wrap a ring"
+        );
+        for k in (0..n / 4).step_by(8) {
+            w.grains.radius[k] *= 1.04 / 0.99;
+        }
+        w.pairs.derive_scratch(&w.grains.radius, &w.grains.mass);
+        // one thread: one range, whose ring the contactless rows would wrap
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .expect("a pool")
+            .install(|| w.evaluate_forces());
+        let g = &w.grains;
+        let closed_in_row = |i: usize| {
+            (w.pairs.offsets[i] as usize..w.pairs.offsets[i + 1] as usize)
+                .filter(|&p| {
+                    let j = w.pairs.partner[p] as usize;
+                    sphere_sphere(g.pos[i], g.pos[j], g.radius[i], g.radius[j]).is_some()
+                })
+                .count()
+        };
+        let closed: Vec<usize> = (0..n).map(closed_in_row).collect();
+        assert!(
+            closed
+                .windows(FLUSH_ROWS + 1)
+                .any(|rows| rows.iter().sum::<usize>() < LANES),
+            "no {} rows with fewer than {LANES} contacts: the early flush is not reached",
+            FLUSH_ROWS + 1
+        );
+        let r_max = g.radius.iter().fold(0.0f64, |a, &b| a.max(b));
+        let mut compared = 0;
+        for i in 0..n {
+            // grains that may touch the floor or a wall have body forces besides
+            let near_body = w
+                .walls
+                .iter()
+                .any(|wall| (g.pos[i] - wall.point).dot(wall.normal) < 2.0 * r_max);
+            if near_body {
+                continue;
+            }
+            let mut expected = w.gravity * g.mass[i];
+            for j in (0..n).filter(|&j| j != i) {
+                if let Some(touch) = sphere_sphere(g.pos[i], g.pos[j], g.radius[i], g.radius[j]) {
+                    let phys = contact_physics(
+                        &w.laws.grain,
+                        equivalent_radius(g.radius[i], g.radius[j]),
+                        equivalent_mass(g.mass[i], g.mass[j]),
+                        touch.overlap,
+                    );
+                    let mut spring = Vec3::ZERO;
+                    let f = hertz_mindlin(
+                        &w.laws.grain,
+                        &phys,
+                        touch.normal,
+                        Vec3::ZERO,
+                        &mut spring,
+                        w.dt,
+                    );
+                    expected += f.force;
+                }
+            }
+            let got = g.force[i];
+            assert!(
+                (got - expected).norm() <= 1e-12 * (1.0 + expected.norm()),
+                "grain {i}: {got:?} against {expected:?}"
+            );
+            compared += 1;
+        }
+        assert!(compared > n / 3, "only {compared} of {n} grains compared");
+        assert!(
+            closed.iter().sum::<usize>() > 20,
+            "too few contacts to test: {}",
+            closed.iter().sum::<usize>()
+        );
     }
 
     /// The parallel sweep splits the grains into ranges, one per thread; a long bed on 1 to 7
