@@ -776,8 +776,6 @@ fn sweep_rows(
         if i > rows.start && zone.contains(&reached) {
             start_sum(slots, reached);
         }
-        // SAFETY: i is a row of this range and its partners are grains (`run_force_pass`'s
-        // contract); none of them is gathered yet: no task writes them now.
         let entering = i + ctx.reach + GRAIN_AHEAD;
         ctx.state.prefetch(entering);
         prefetch(ctx.radius, entering);
@@ -797,6 +795,8 @@ fn sweep_rows(
         // a row's springs (about 4 × 24 bytes) span two lines or three
         prefetch(slots.history, ahead_slot);
         prefetch(slots.history, ahead_slot + 3);
+        // SAFETY: i is a row of this range and its partners are grains (`run_force_pass`'s
+        // contract); none of them is gathered yet: no task writes them now.
         let xi = unsafe { ctx.state.pos(i) };
         let ri = ctx.radius[i];
         // the row's sums start here, before any batch holding its contacts is flushed
