@@ -39,9 +39,7 @@
 use super::contact::{contact_physics, hertz_mindlin, relative_velocity_body, sphere_plane, Laws};
 use super::intruder::Intruder;
 use super::lanes::{pair_law, Batch, LANES};
-use super::neighbors::{
-    ring_len, BodyOut, GrainSums, PairEquivalents, PairOut, Wall, FLUSH_ROWS, INTRUDER,
-};
+use super::neighbors::{BodyOut, GrainSums, PairEquivalents, PairOut, Wall, INTRUDER};
 use super::vec3::Vec3;
 use std::marker::PhantomData;
 use std::ops::Range;
@@ -58,19 +56,42 @@ const GRAIN_AHEAD: usize = 24;
 /// How many rows ahead row `i` prefetches the per-pair data.
 const ROWS_AHEAD: usize = 8;
 
-/// Asks the cache for the line holding `slice[k]` (a hint: nothing is read, and a `k` past
-/// the end is harmless).
+/// The longest a row's batched contacts wait for the lane law, rows: the sweep flushes the
+/// batch early rather than let a grain's sums live longer (beds so loose that 32 contacts
+/// take more rows).
+pub(crate) const FLUSH_ROWS: usize = 256;
+
+/// Entries of a range's ring of [`GrainSums`] for a list of reach `reach`: a power of two
+/// (indexed by grain & (len − 1)) that holds every grain from the oldest not yet gathered
+/// (at most [`FLUSH_ROWS`] rows back) to the furthest partner of the current row.
+pub(crate) fn ring_len(reach: usize) -> usize {
+    (reach + FLUSH_ROWS + 1).next_power_of_two()
+}
+
+/// Entries of all the rings a pass over `n` grains with a list of reach `reach` uses on the
+/// current rayon pool: one ring per parallel range.
+pub(crate) fn ring_entries(n: usize, reach: usize) -> usize {
+    parallel_ranges(n, reach, rayon::current_num_threads()) * ring_len(reach)
+}
+
+/// Asks the cache for the line at `p` (a hint: a prefetch never faults and reads nothing,
+/// so `p` may lie past an allocation's end, computed with `wrapping_add`).
 #[inline(always)]
-fn prefetch<T>(slice: &[T], k: usize) {
+fn prefetch_line<T>(p: *const T) {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-        // SAFETY: a prefetch never faults and reads nothing; `wrapping_add` keeps the address
-        // arithmetic defined past the end.
-        unsafe { _mm_prefetch::<_MM_HINT_T0>(slice.as_ptr().wrapping_add(k).cast::<i8>()) };
+        // SAFETY: as above: no access is made.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(p.cast::<i8>()) };
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (slice, k);
+    let _ = p;
+}
+
+/// Asks the cache for the line holding `slice[k]` (a `k` past the end is harmless).
+#[inline(always)]
+fn prefetch<T>(slice: &[T], k: usize) {
+    prefetch_line(slice.as_ptr().wrapping_add(k));
 }
 
 /// Everything the sweep reads, and the shared state it updates.
@@ -261,16 +282,9 @@ impl<'a> SharedState<'a> {
     /// [`prefetch`]; an `i` past the grains is harmless).
     #[inline(always)]
     fn prefetch(self, i: usize) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-            for p in [self.pos, self.vel, self.omega] {
-                // SAFETY: as in [`prefetch`].
-                unsafe { _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(i).cast::<i8>().cast_const()) };
-            }
+        for p in [self.pos, self.vel, self.omega] {
+            prefetch_line(p.wrapping_add(i).cast_const());
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = i;
     }
 
     /// Sets grain `i`'s state.
@@ -362,7 +376,7 @@ pub(crate) unsafe fn run_force_pass(
     let ranges = parallel_ranges(n, ctx.reach, rayon::current_num_threads());
     assert_eq!(
         slots.ring.len(),
-        ranges * ring_len(ctx.reach),
+        ring_entries(n, ctx.reach),
         "the sweep's rings do not match {ranges} ranges"
     );
     split.plan(ctx, n, ranges);
@@ -804,11 +818,17 @@ fn sweep_rows(
             // the ring holds grains up to FLUSH_ROWS rows back: flush a batch that would
             // keep one longer (a loose bed's rows close few contacts; the same sums result)
             if i >= gathered + FLUSH_ROWS {
-                let ready = gathered..i;
-                gathered = i;
-                let d2 = flush(ctx, row_base, &zone, &mut closed, n_closed, slots, ready);
-                max_disp2 = max_disp2.max(d2);
-                n_closed = 0;
+                flush_before(
+                    ctx,
+                    i,
+                    row_base,
+                    &zone,
+                    &mut closed,
+                    &mut n_closed,
+                    slots,
+                    &mut gathered,
+                    &mut max_disp2,
+                );
             }
             let sums = &mut slots.ring[i & mask];
             sums.row_force = Vec3::ZERO;
@@ -847,18 +867,46 @@ fn sweep_rows(
             (b.ri[k], b.rj[k]) = (ri, rj);
             n_closed += touching as usize;
             if n_closed == LANES {
-                // every row before i is done
-                let ready = gathered..i.min(zone.end).max(gathered);
-                gathered = ready.end;
-                let d2 = flush(ctx, row_base, &zone, &mut closed, n_closed, slots, ready);
-                max_disp2 = max_disp2.max(d2);
-                n_closed = 0;
+                flush_before(
+                    ctx,
+                    i,
+                    row_base,
+                    &zone,
+                    &mut closed,
+                    &mut n_closed,
+                    slots,
+                    &mut gathered,
+                    &mut max_disp2,
+                );
             }
         }
     }
     let ready = gathered..zone.end.max(gathered);
     let d2 = flush(ctx, row_base, &zone, &mut closed, n_closed, slots, ready);
     max_disp2.max(d2)
+}
+
+/// Runs the law on the buffered contacts and gathers the grains of `zone` from `gathered`
+/// up to row `i` (every row before `i` is done), then empties the batch; `max_disp2` takes
+/// their largest squared displacement, m².
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn flush_before(
+    ctx: &PassCtx,
+    i: usize,
+    row_base: usize,
+    zone: &Range<usize>,
+    closed: &mut Closed,
+    n_closed: &mut usize,
+    slots: &mut PassSlots,
+    gathered: &mut usize,
+    max_disp2: &mut f64,
+) {
+    let ready = *gathered..i.min(zone.end).max(*gathered);
+    *gathered = ready.end;
+    let d2 = flush(ctx, row_base, zone, closed, *n_closed, slots, ready);
+    *max_disp2 = max_disp2.max(d2);
+    *n_closed = 0;
 }
 
 /// Runs the law on the `n` buffered contacts, then gathers `grains` (whose rows are now

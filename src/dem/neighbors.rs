@@ -181,18 +181,6 @@ pub struct GrainSums {
     pub row_cross: Vec3,
 }
 
-/// The longest a row's batched contacts wait for the lane law, rows: the sweep flushes the
-/// batch early rather than let a grain's sums live longer (beds so loose that 32 contacts
-/// take more rows).
-pub const FLUSH_ROWS: usize = 256;
-
-/// Entries of a range's ring of [`GrainSums`] for a list of reach `reach`: a power of two
-/// (indexed by grain & (len − 1)) that holds every grain from the oldest not yet gathered
-/// (at most [`FLUSH_ROWS`] rows back) to the furthest partner of the current row.
-pub fn ring_len(reach: usize) -> usize {
-    (reach + FLUSH_ROWS + 1).next_power_of_two()
-}
-
 /// Half neighbour list of grain pairs, in CSR form by the lower index.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PairList {
@@ -229,7 +217,7 @@ pub struct PairList {
     #[serde(skip)]
     pub(crate) row_cross: Vec<Vec3>,
     /// Scratch of the force pass: per parallel range, a ring of the sums of the grains it
-    /// gathers from running sums (see `GrainSums`), [`ring_len`] entries each.
+    /// gathers from running sums (see `GrainSums`; sized by `force_pass::ring_entries`).
     #[serde(skip)]
     pub(crate) ring: Vec<GrainSums>,
     /// The largest j − i of a listed pair (i, j) (derived).

@@ -16,14 +16,11 @@
 
 pub use super::contact::Laws;
 use super::force_pass::{
-    half_kick, parallel_ranges, run_force_pass, PairOutSlots, PassCtx, PassSlots, SharedState,
-    Split,
+    half_kick, ring_entries, run_force_pass, PairOutSlots, PassCtx, PassSlots, SharedState, Split,
 };
 use super::grains::Grains;
 use super::intruder::{Face, Intruder};
-use super::neighbors::{
-    rebuild, ring_len, BodyList, BodyOut, GrainSums, PairList, Period, Wall, INTRUDER,
-};
+use super::neighbors::{rebuild, BodyList, BodyOut, GrainSums, PairList, Period, Wall, INTRUDER};
 use super::vec3::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -406,8 +403,7 @@ impl World {
         let n = g.len();
         let pairs = &mut self.pairs;
         // one ring of sums per parallel range (grown, never shrunk: no allocation per step)
-        let ring =
-            parallel_ranges(n, pairs.reach, rayon::current_num_threads()) * ring_len(pairs.reach);
+        let ring = ring_entries(n, pairs.reach);
         if pairs.ring.len() < ring {
             pairs.ring.resize(ring, GrainSums::default());
         }
@@ -493,6 +489,20 @@ mod tests {
     use super::*;
     use crate::dem::testbed::small_bed;
 
+    /// A settled bed long in x (90 × 25 × 16 mm, about 1,000 grains): many rows, and up to
+    /// 7 parallel ranges.
+    fn long_bed() -> &'static crate::dem::bed::Bed {
+        static BED: std::sync::OnceLock<crate::dem::bed::Bed> = std::sync::OnceLock::new();
+        BED.get_or_init(|| {
+            let spec = crate::spec::RunSpec::from_toml(
+                "[bed]\nwidth = 0.090\nlength = 0.025\nheight = 0.016\nseed = 5\n\
+                 [intruder]\nradius = 0.0045\nheight = 0.006\nvelocity = 0.1\n",
+            )
+            .expect("the test spec is valid");
+            crate::dem::bed::BedBuilder::new(&spec).build()
+        })
+    }
+
     /// A quarter turn about z, exact in floating point.
     fn quarter_turn(v: Vec3) -> Vec3 {
         Vec3::new(-v.y, v.x, v.z)
@@ -531,15 +541,10 @@ mod tests {
     fn a_loose_bed_sums_every_contact_once() {
         use crate::dem::contact::{contact_physics, equivalent_mass, equivalent_radius};
         use crate::dem::contact::{hertz_mindlin, sphere_sphere};
+        use crate::dem::force_pass::{ring_len, FLUSH_ROWS};
         use crate::dem::lanes::LANES;
-        use crate::dem::neighbors::FLUSH_ROWS;
-        // a bed whose rows outnumber a ring: 1,500 rows without a contact would wrap it
-        let spec = crate::spec::RunSpec::from_toml(
-            "[bed]\nwidth = 0.090\nlength = 0.025\nheight = 0.016\nseed = 5\n\
-             [intruder]\nradius = 0.0045\nheight = 0.006\n",
-        )
-        .expect("the test spec is valid");
-        let mut w = crate::dem::bed::BedBuilder::new(&spec).build().world;
+        // a bed whose rows outnumber a ring: three quarters of them without a contact wrap it
+        let mut w = long_bed().world.clone();
         // every grain 1% smaller, then (in the new grain order) every 8th of the first quarter
         // 4% larger (well within the skin, so the lists still hold every pair that can touch):
         // only those touch anything, and the other rows close no contact at all
@@ -634,14 +639,8 @@ mod tests {
     /// contacts opening, closing and sliding and lists rebuilt.
     #[test]
     fn any_number_of_ranges_gives_the_same_bits() {
-        use crate::dem::bed::BedBuilder;
         use crate::dem::force_pass::parallel_ranges;
-        let spec = crate::spec::RunSpec::from_toml(
-            "[bed]\nwidth = 0.090\nlength = 0.025\nheight = 0.016\nseed = 5\n\
-             [intruder]\nradius = 0.0045\nheight = 0.006\nvelocity = 0.1\n",
-        )
-        .expect("the test spec is valid");
-        let mut start = BedBuilder::new(&spec).build().world;
+        let mut start = long_bed().world.clone();
         for (k, v) in start.grains.vel.iter_mut().enumerate() {
             *v = Vec3::new(0.15, -0.1, 0.3 * (k % 3) as f64 - 0.2);
         }
