@@ -96,11 +96,95 @@ impl Ord for Pocket {
     }
 }
 
+/// Slab height of the pocket queue, in mean radii.
+const QUEUE_SLAB: f64 = 0.25;
+
+/// The pockets waiting, lowest first ([`Pocket`]'s order): one binary heap per horizontal
+/// slab of height, so that the heap a pocket is taken from holds a thin slab of the front
+/// and stays in cache, where one heap of the whole front (some 10⁵ pockets at 200,000
+/// grains) does not. The same order as one heap: a slab's index grows with z, and pockets
+/// of equal z share a slab.
+struct PocketQueue {
+    /// Slab height, m.
+    slab: f64,
+    slabs: Vec<BinaryHeap<Pocket>>,
+    /// No slab below this one holds a pocket.
+    lowest: usize,
+    /// Pockets opened so far (the last one's `seq`).
+    opened: u64,
+}
+
+impl PocketQueue {
+    /// A queue for pockets up to `height` (m; higher ones share the top slab).
+    fn new(slab: f64, height: f64) -> Self {
+        let count = ((height / slab).ceil().max(0.0) as usize).saturating_add(2);
+        PocketQueue {
+            slab,
+            slabs: (0..count).map(|_| BinaryHeap::new()).collect(),
+            lowest: count,
+            opened: 0,
+        }
+    }
+
+    /// Queues a newly opened pocket (the next in the order of ties).
+    fn open(&mut self, z: f64, objs: [Obj; 3], side: bool) {
+        self.opened += 1;
+        let seq = self.opened;
+        self.push(Pocket { z, seq, objs, side });
+    }
+
+    /// The slab of a pocket at height `z` (m), monotone in `z` as [`f64::total_cmp`] orders
+    /// it (a negative NaN first, a positive one last).
+    fn slab_of(&self, z: f64) -> usize {
+        let top = self.slabs.len() - 1;
+        if z.is_nan() {
+            return if z.is_sign_negative() { 0 } else { top };
+        }
+        ((z / self.slab).floor().max(0.0) as usize).min(top)
+    }
+
+    fn push(&mut self, pocket: Pocket) {
+        let s = self.slab_of(pocket.z);
+        self.slabs[s].push(pocket);
+        self.lowest = self.lowest.min(s);
+    }
+
+    fn pop(&mut self) -> Option<Pocket> {
+        while let Some(slab) = self.slabs.get_mut(self.lowest) {
+            if let Some(pocket) = slab.pop() {
+                return Some(pocket);
+            }
+            self.lowest += 1;
+        }
+        None
+    }
+}
+
 /// A plane n · x = d, grains on the side n points to.
 #[derive(Clone, Copy, Debug)]
 struct Plane {
     n: Vec3,
     d: f64,
+}
+
+/// Scratch of a neighbourhood query ([`Front::grains_near`]): the cells' x and y indices,
+/// and the grains found.
+#[derive(Default)]
+struct Query {
+    xs: Vec<usize>,
+    ys: Vec<usize>,
+    ids: Vec<u32>,
+}
+
+/// Scratch of [`open_pockets`], kept from one placed grain to the next.
+#[derive(Default)]
+struct Opening {
+    query: Query,
+    /// Grains a pocket's grain could overlap.
+    near: Vec<u32>,
+    /// Objects a pocket's grain could touch: the object, a grain's centre near the placed
+    /// grain (m) and its radius (m).
+    objs: Vec<(Obj, Vec3, f64)>,
 }
 
 struct Front {
@@ -150,46 +234,52 @@ impl Front {
         near + Vec3::new(image(d.x, period.len[0]), image(d.y, period.len[1]), d.z)
     }
 
-    /// The grains whose centres may lie within `reach` of `p`, each once: those of the cells
-    /// that the cube of half-side `reach` about `p` meets, in the order of the cells.
-    fn grains_near(&self, p: Vec3, reach: f64, out: &mut Vec<u32>) {
-        out.clear();
+    /// The grains whose centres may lie within `reach` of `p`, each once, into `q.ids`:
+    /// those of the cells that the cube of half-side `reach` about `p` meets, in the order
+    /// of the cells (z, then y, then x ascending).
+    fn grains_near(&self, p: Vec3, reach: f64, q: &mut Query) {
         let p = self.period.map_or(p, |per| per.wrap(p));
-        let span = |v: f64, lo: f64, s: f64, n: usize, wraps: bool| -> Vec<usize> {
+        let periodic = self.b.periodic;
+        let span = |v: f64, lo: f64, s: f64, n: usize, cells: &mut Vec<usize>| {
+            cells.clear();
             let first = ((v - reach - lo) / s).floor() as i64;
             let last = ((v + reach - lo) / s).floor() as i64;
-            let mut cells: Vec<usize> = (first..=last)
-                .filter_map(|i| {
-                    if wraps {
-                        Some(i.rem_euclid(n as i64) as usize)
-                    } else if i >= 0 && (i as usize) < n {
-                        Some(i as usize)
-                    } else {
-                        None
-                    }
-                })
-                .collect();
-            cells.sort_unstable();
-            cells.dedup();
-            cells
+            for i in first..=last {
+                if periodic {
+                    cells.push(i.rem_euclid(n as i64) as usize);
+                } else if i >= 0 && (i as usize) < n {
+                    cells.push(i as usize);
+                }
+            }
+            // a span wider than the period meets a cell twice
+            if periodic {
+                cells.sort_unstable();
+                cells.dedup();
+            }
         };
-        let periodic = self.b.periodic;
-        let xs = span(p.x, self.b.lo[0], self.cell[0], self.dims[0], periodic);
-        let ys = span(p.y, self.b.lo[1], self.cell[1], self.dims[1], periodic);
+        span(p.x, self.b.lo[0], self.cell[0], self.dims[0], &mut q.xs);
+        span(p.y, self.b.lo[1], self.cell[1], self.dims[1], &mut q.ys);
         let nz = self.cells.len() / (self.dims[0] * self.dims[1]);
         let z_first = ((p.z - reach) / self.cell[2]).floor().max(0.0) as usize;
         let z_end = (((p.z + reach) / self.cell[2]).floor().max(0.0) as usize + 1).min(nz);
+        q.ids.clear();
         for z in z_first..z_end {
-            for &y in &ys {
-                for &x in &xs {
-                    out.extend_from_slice(&self.cells[(z * self.dims[1] + y) * self.dims[0] + x]);
+            for &y in &q.ys {
+                for &x in &q.xs {
+                    // a cell holds a grain or two: pushed one by one, not copied as a slice
+                    for &k in &self.cells[(z * self.dims[1] + y) * self.dims[0] + x] {
+                        q.ids.push(k);
+                    }
                 }
             }
         }
     }
 
     /// Whether a grain of radius r at p stays in the box and overlaps none of `near`.
-    fn free(&self, p: Vec3, r: f64, near: &[u32]) -> bool {
+    /// `blocker` is where in `near` to look first, and becomes the grain found in the way
+    /// if any: candidates in a row tend to be blocked by the same grain. The answer does
+    /// not depend on it.
+    fn free(&self, p: Vec3, r: f64, near: &[u32], blocker: &mut usize) -> bool {
         let tol = 1.0 - TOUCH;
         if p.z < r * tol {
             return false;
@@ -201,11 +291,21 @@ impl Front {
                 }
             }
         }
-        near.iter().all(|&k| {
+        let overlaps = |k: u32| {
             let c = self.centre_near(k, p);
             let reach = (r + self.radius[k as usize]) * tol;
-            (p - c).norm2() >= reach * reach
-        })
+            (p - c).norm2() < reach * reach
+        };
+        if near.get(*blocker).is_some_and(|&k| overlaps(k)) {
+            return false;
+        }
+        match near.iter().position(|&k| overlaps(k)) {
+            Some(at) => {
+                *blocker = at;
+                false
+            }
+            None => true,
+        }
     }
 
     fn place(&mut self, p: Vec3, r: f64) -> u32 {
@@ -376,10 +476,10 @@ pub fn advancing_front(
         dims,
         cells: Vec::new(),
     };
-    let mut heap: BinaryHeap<Pocket> = BinaryHeap::new();
-    let mut seq = 0u64;
+    let mut queue = PocketQueue::new(QUEUE_SLAB * r_mean, b.height);
     let mut out = FrontPacking::default();
-    let mut near = Vec::new();
+    let mut query = Query::default();
+    let mut opening = Opening::default();
     let mut r_next = next_radius();
 
     // the floor layer
@@ -393,10 +493,10 @@ pub fn advancing_front(
             b.lo[1] + b.len[1] * uniform(),
             r,
         );
-        f.grains_near(p, r + r_max, &mut near);
-        if f.free(p, r, &near) {
+        f.grains_near(p, r + r_max, &mut query);
+        if f.free(p, r, &query.ids, &mut 0) {
             let k = f.place(p, r);
-            open_pockets(&mut f, k, r_mean, &mut heap, &mut seq, &mut out.pockets);
+            open_pockets(&mut f, k, r_mean, &mut opening, &mut queue);
             out.floor_layer += 1;
             r_next = next_radius();
             misses = 0;
@@ -406,7 +506,7 @@ pub fn advancing_front(
     }
 
     // the front
-    while let Some(pocket) = heap.pop() {
+    while let Some(pocket) = queue.pop() {
         if pocket.z + r_mean > b.height {
             break;
         }
@@ -419,15 +519,16 @@ pub fn advancing_front(
             out.blocked += 1;
             continue;
         };
-        f.grains_near(p, r + r_max, &mut near);
-        if p.z + r > b.height || !f.free(p, r, &near) {
+        f.grains_near(p, r + r_max, &mut query);
+        if p.z + r > b.height || !f.free(p, r, &query.ids, &mut 0) {
             out.blocked += 1;
             continue;
         }
         let k = f.place(p, r);
-        open_pockets(&mut f, k, r_mean, &mut heap, &mut seq, &mut out.pockets);
+        open_pockets(&mut f, k, r_mean, &mut opening, &mut queue);
         r_next = next_radius();
     }
+    out.pockets = queue.opened;
     out.pos = f.pos;
     out.radius = f.radius;
     out
@@ -448,19 +549,18 @@ fn open_pockets(
     f: &mut Front,
     k: u32,
     r_mean: f64,
-    heap: &mut BinaryHeap<Pocket>,
-    seq: &mut u64,
-    opened: &mut u64,
+    scratch: &mut Opening,
+    queue: &mut PocketQueue,
 ) {
     let (ps, rs) = (f.pos[k as usize], f.radius[k as usize]);
     let widen = 1.0 + REACH_SLACK;
     let reach = (rs + 2.0 * r_mean + f.r_max) * widen;
-    let mut cells = Vec::new();
-    f.grains_near(ps, reach, &mut cells);
+    let Opening { query, near, objs } = scratch;
+    f.grains_near(ps, reach, query);
     // the grains a pocket's grain could overlap (k among them), and their centres near k
-    let mut near = Vec::with_capacity(cells.len());
-    let mut objs: Vec<(Obj, Vec3, f64)> = Vec::new();
-    for &j in &cells {
+    near.clear();
+    objs.clear();
+    for &j in &query.ids {
         let c = f.centre_near(j, ps);
         let rj = f.radius[j as usize];
         let d2 = (c - ps).norm2();
@@ -480,6 +580,7 @@ fn open_pockets(
     }
     // candidates are checked against `near`: every grain that a pocket's grain could
     // overlap lies within `reach` of k
+    let mut blocker = 0;
     for a in 0..objs.len() {
         for b in a + 1..objs.len() {
             let (oa, ca, ra) = objs[a];
@@ -505,17 +606,10 @@ fn open_pockets(
             let trio = [Obj::Grain(k), oa, ob];
             for (side, sol) in f.solve(trio, r_mean, ps).into_iter().enumerate() {
                 let Some(p) = sol else { continue };
-                if p.z + r_mean > f.b.height || !f.free(p, r_mean, &near) {
+                if p.z + r_mean > f.b.height || !f.free(p, r_mean, near, &mut blocker) {
                     continue;
                 }
-                *seq += 1;
-                *opened += 1;
-                heap.push(Pocket {
-                    z: p.z,
-                    seq: *seq,
-                    objs: trio,
-                    side: side == 1,
-                });
+                queue.open(p.z, trio, side == 1);
             }
         }
     }
@@ -630,6 +724,51 @@ mod tests {
                 p.floor_layer
             );
         }
+    }
+
+    /// The slabbed queue yields pockets in the order one binary heap does: by height, the
+    /// older first on ties, pockets pushed below the lowest waiting one included, and NaN
+    /// heights where `total_cmp` puts them.
+    #[test]
+    fn the_pocket_queue_pops_in_the_order_of_one_heap() {
+        let mut rng = SplitMix64::salted(11);
+        let mut queue = PocketQueue::new(0.5, 10.0);
+        let mut heap = BinaryHeap::new();
+        let mut seq = 0;
+        let mut popped = (Vec::new(), Vec::new());
+        for round in 0..2000 {
+            for _ in 0..3 {
+                seq += 1;
+                let z = match rng.next_f64() {
+                    // ties: one of a few heights
+                    u if u < 0.2 => (u * 20.0).floor(),
+                    u if u < 0.21 => f64::NAN,
+                    u if u < 0.22 => -f64::NAN,
+                    u if u < 0.23 => 25.0,
+                    u if u < 0.24 => -1.0,
+                    // below and above what has been taken
+                    _ => 12.0 * rng.next_f64() - 1.0,
+                };
+                let pocket = Pocket {
+                    z,
+                    seq,
+                    objs: [Obj::Grain(0); 3],
+                    side: false,
+                };
+                queue.push(pocket);
+                heap.push(pocket);
+            }
+            for _ in 0..(2 + round % 3) {
+                popped.0.push(queue.pop().map(|p| (p.z.to_bits(), p.seq)));
+                popped.1.push(heap.pop().map(|p| (p.z.to_bits(), p.seq)));
+            }
+        }
+        while let Some(p) = heap.pop() {
+            popped.1.push(Some((p.z.to_bits(), p.seq)));
+            popped.0.push(queue.pop().map(|p| (p.z.to_bits(), p.seq)));
+        }
+        assert_eq!(queue.pop(), None);
+        assert_eq!(popped.0, popped.1);
     }
 
     #[test]
