@@ -67,8 +67,9 @@ pub struct BenchArgs {
     /// placement and settling wall time, steps, φ, fill height.
     #[arg(long)]
     pub prepare: bool,
-    /// With --prepare: one line per rest check of the settle (every 1000 steps): E_kin/E_pot,
-    /// the share of the kinetic energy that the 10 and the 100 most energetic grains hold and
+    /// With --prepare: one line per rest check of the settle (every 1,000 steps, 100 for the
+    /// advancing front): E_kin/E_pot, the share of the kinetic energy that the 10 and the 100
+    /// most energetic grains hold and
     /// the share in the centre of mass's motion, and the shares of the grains that moved more
     /// than 10⁻³ and 0.1 d_min since the last check (docs/model.md, "The advancing front"). A
     /// check that pours the bed again shows the old bed's E_kin/E_pot and the new bed's

@@ -27,16 +27,17 @@
 //! it settles with a longer time step ([`front_settle_step`]) and its first
 //! [`BOUNCE_DAMPING_TIME_WINDOW`] damps the bed's bounce on the floor. Placed with
 //! no overlaps, the bed drops by its elastic sag and bounces as a whole (about 65 Hz in a
-//! 60 mm bed), and nothing but the contacts damps that. Every 10 steps, each horizontal slab
-//! of thickness d_max loses the share 1 − exp(−10 Δt / τ), τ = [`BOUNCE_DAMPING_TIME`], of
+//! 60 mm bed), and nothing but the contacts damps that. Every 50 steps, each horizontal slab
+//! of thickness d_max loses the share 1 − exp(−50 Δt / τ), τ = [`BOUNCE_DAMPING_TIME`], of
 //! its mean vertical velocity:
 //!
 //! ```text
-//!   v̄_z(slab) = Σ m v_z / Σ m,    v_z ← v_z − (1 − e^{−10 Δt/τ}) v̄_z(slab)
+//!   v̄_z(slab) = Σ m v_z / Σ m,    v_z ← v_z − (1 − e^{−50 Δt/τ}) v̄_z(slab)
 //! ```
 //!
 //! Relative motion within a slab (a grain rolling on, a contact's sliding) keeps its
-//! velocity. Rest is only checked once the damping has ended, with the spec's laws alone.
+//! velocity. Rest is only checked once the damping has ended, with the spec's laws alone,
+//! and every 100 steps (a pour's bed every 1,000).
 //!
 //! The front's settle step is 0.6 Rayleigh times (3 Δt at the spec's default
 //! `solver.time_step_factor` 0.2), shortened for deeper and softer beds, whose deepest
@@ -77,27 +78,34 @@ pub const FILL_TOLERANCE: f64 = 0.02;
 pub const FRONT_MARGIN: f64 = 3.0;
 /// Steps between two rest checks.
 const CHECK_EVERY: u64 = 1000;
+/// Steps between two rest checks of an advancing-front settle: its bed is at rest when a
+/// few grains end their fall, anywhere between two 1,000-step checks (docs/model.md,
+/// revision 5), and a check costs two sums over the grains.
+const FRONT_CHECK_EVERY: u64 = 100;
 /// Simulated time at the start of each advancing-front placement's settle during which the
 /// bed's bounce is damped, s: about two bounce periods of a 60 mm bed. Rounded up to whole
-/// check intervals of the settle's step ([`bounce_damping_steps`]: 4,000 steps of the
-/// spec's default Δt, 2,000 of the front's settle step). Taller beds bounce more slowly, so
-/// the window covers less of their bounce; the rest check after it decides either way.
+/// check intervals of the front's settle ([`bounce_damping_steps`]: 1,400 of its steps in
+/// the 60 mm beds of Table 1's material). Taller beds bounce more slowly, so the window
+/// covers less of their bounce; the rest check after it decides either way.
 pub const BOUNCE_DAMPING_TIME_WINDOW: f64 = 0.030;
 /// The front's settle step in Rayleigh times, for a 60 mm bed of Table 1's material.
 pub const FRONT_SETTLE_STEP: f64 = 0.6;
 /// Time constant of the bounce damping, s: a damping ratio 1 / (2 ω τ) ≈ 0.6 for the 60 mm
 /// bed's bounce (ω ≈ 400 rad/s).
 pub const BOUNCE_DAMPING_TIME: f64 = 2e-3;
-/// Steps between two applications of the bounce damping.
-const BOUNCE_DAMPING_EVERY: u64 = 10;
+/// Steps between two applications of the bounce damping (1.1 ms at the 60 mm bed's settle
+/// step, a thirteenth of its bounce period; each application costs three passes over the
+/// grains, the sums, the damping and a separate opening kick).
+const BOUNCE_DAMPING_EVERY: u64 = 50;
 // check intervals (and so the damping window) are whole damping intervals
-const _: () = assert!(CHECK_EVERY.is_multiple_of(BOUNCE_DAMPING_EVERY));
+const _: () = assert!(FRONT_CHECK_EVERY.is_multiple_of(BOUNCE_DAMPING_EVERY));
+const _: () = assert!(CHECK_EVERY.is_multiple_of(FRONT_CHECK_EVERY));
 
 /// Steps of the bounce damping at the time step `dt` (s): [`BOUNCE_DAMPING_TIME_WINDOW`]
-/// rounded up to whole check intervals.
+/// rounded up to whole check intervals of the front's settle.
 pub fn bounce_damping_steps(dt: f64) -> u64 {
     let steps = (BOUNCE_DAMPING_TIME_WINDOW / dt).ceil() as u64;
-    steps.div_ceil(CHECK_EVERY).max(1) * CHECK_EVERY
+    steps.div_ceil(FRONT_CHECK_EVERY).max(1) * FRONT_CHECK_EVERY
 }
 
 /// The time step an advancing-front bed settles with, s (module notes): [`FRONT_SETTLE_STEP`]
@@ -861,6 +869,17 @@ impl BedBuilder {
         ) && self.world.steps < bounce_damping_steps(self.world.dt)
     }
 
+    /// Steps between two rest checks of this preparation.
+    fn check_every(&self) -> u64 {
+        match self.source {
+            Source::Poured {
+                front_height: Some(_),
+                ..
+            } => FRONT_CHECK_EVERY,
+            _ => CHECK_EVERY,
+        }
+    }
+
     /// Whether the preparation friction differs from the spec's (two phases).
     fn two_phase(&self) -> bool {
         match &self.source {
@@ -876,7 +895,8 @@ impl BedBuilder {
         }
     }
 
-    /// Runs one check interval (1000 steps) and moves to the next phase when due.
+    /// Runs one check interval (1,000 steps, 100 for the advancing front) and moves to the
+    /// next phase when due.
     pub fn advance(&mut self) -> Phase {
         if self.phase == Phase::Done {
             return Phase::Done;
@@ -885,14 +905,14 @@ impl BedBuilder {
         if damping {
             let share =
                 1.0 - (-(BOUNCE_DAMPING_EVERY as f64) * self.world.dt / BOUNCE_DAMPING_TIME).exp();
-            for _ in 0..CHECK_EVERY / BOUNCE_DAMPING_EVERY {
+            for _ in 0..FRONT_CHECK_EVERY / BOUNCE_DAMPING_EVERY {
                 self.world.run(BOUNCE_DAMPING_EVERY);
                 damp_slab_bounce(&mut self.world.grains, self.spec.bed.d_max, share);
             }
         } else {
-            self.world.run(CHECK_EVERY);
+            self.world.run(self.check_every());
         }
-        self.phase_steps += CHECK_EVERY;
+        self.phase_steps += self.check_every();
         let pe = self.world.grains.potential_energy(GRAVITY);
         let ke = self.world.grains.kinetic_energy();
         self.ke_over_pe = if pe > 0.0 { ke / pe } else { 0.0 };
@@ -1330,7 +1350,7 @@ mod tests {
         assert_eq!(front_settle_step(&soft), time_step(&soft));
         let bench = spec(0.060, 48.8e6);
         assert_eq!(bounce_damping_steps(time_step(&bench)), 4000);
-        assert_eq!(bounce_damping_steps(front_settle_step(&bench)), 2000);
+        assert_eq!(bounce_damping_steps(front_settle_step(&bench)), 1400);
     }
 
     /// The bounce damping takes each slab's mean vertical velocity out (share 1) or a part
@@ -1370,7 +1390,7 @@ mod tests {
         let mut b = BedBuilder::new(&spec);
         b.world = settled.world.clone();
         b.world.steps = 0;
-        // as a front bed settles: with the front's step (2,000 damped steps)
+        // as a front bed settles: with the front's step (1,400 damped steps)
         b.world.set_time_step(front_settle_step(&spec));
         b
     }
@@ -1392,7 +1412,7 @@ mod tests {
         // at rest at every check, damped or not
         assert!(checks.iter().all(|&(_, r)| r < REST), "{checks:?}");
         let damped = bounce_damping_steps(b.world.dt);
-        assert_eq!(last, damped + CHECK_EVERY, "{checks:?}");
+        assert_eq!(last, damped + FRONT_CHECK_EVERY, "{checks:?}");
         assert!(b.finish().report.at_rest);
     }
 

@@ -41,7 +41,9 @@ pub const SOLVER_VERSION: &str = "demsweep-dem-6";
 /// being placed a second time. Revision 3 (2026-12-18): the settle's first steps damp the
 /// bed's bounce on the floor (`bed::damp_slab_bounce`). Revision 4 (2026-12-18): the settle
 /// steps with 0.6 Rayleigh times, shortened for deep and soft beds (`bed::front_settle_step`).
-pub const FRONT_SOLVER_VERSION: &str = "demsweep-dem-6+front-4";
+/// Revision 5 (2026-12-21): rest is checked every 100 steps instead of 1,000, and the bounce
+/// damping applied every 50 steps instead of 10 (its window 1,400 steps instead of 2,000).
+pub const FRONT_SOLVER_VERSION: &str = "demsweep-dem-6+front-5";
 
 /// The revision of the periodic sides, appended to the version of a periodic spec's curve:
 /// a change that alters only periodic beds bumps this one, so that the cached results of
@@ -58,7 +60,7 @@ pub const PERIODIC_SOLVER_VERSION: &str = "demsweep-dem-6+periodic-2";
 
 /// [`FRONT_SOLVER_VERSION`] for front beds with periodic sides: [`PERIODIC_REVISION`]
 /// appended (written out, and tested to be that).
-pub const FRONT_PERIODIC_SOLVER_VERSION: &str = "demsweep-dem-6+front-4+periodic-2";
+pub const FRONT_PERIODIC_SOLVER_VERSION: &str = "demsweep-dem-6+front-5+periodic-2";
 
 /// Every solver version this build runs (what a worker names when it claims), owned.
 pub fn solver_versions() -> Vec<String> {
