@@ -561,7 +561,8 @@ fn a_traced_settle_prints_each_rest_check_and_ends_at_rest() {
         .collect();
     assert!(lines.len() >= 2, "{stdout}");
     for (k, line) in lines.iter().enumerate() {
-        assert_eq!(field(line, "steps"), 1000.0 * (k + 1) as f64, "{line}");
+        // a front bed is checked every 100 steps
+        assert_eq!(field(line, "steps"), 100.0 * (k + 1) as f64, "{line}");
         let (top10, top100) = (field(line, "top10_share"), field(line, "top100_share"));
         assert!((0.0..=top100).contains(&top10) && top100 <= 1.0, "{line}");
         let (small, large) = (
@@ -589,7 +590,7 @@ fn a_traced_settle_prints_each_rest_check_and_ends_at_rest() {
         .unwrap();
     assert_eq!(
         field(report, "settle_steps"),
-        1000.0 * lines.len() as f64,
+        100.0 * lines.len() as f64,
         "the trace covers the whole settle: {report}"
     );
     assert_eq!(
@@ -630,6 +631,40 @@ fn a_traced_re_pour_shows_no_displacements_at_the_check_that_pours() {
         pours = now;
     }
     assert_eq!(re_pours, 1, "the tiny bed is poured twice: {stdout}");
+}
+
+/// `demsweep bench --place-only` names its packing by a digest: the same for the same spec
+/// run twice, another with periodic sides.
+#[test]
+fn the_placement_alone_reports_the_packings_digest() {
+    let digest = |extra: &[&str]| {
+        let spec = concat!(env!("CARGO_MANIFEST_DIR"), "/jobs/tiny.toml");
+        let mut args = vec![
+            "bench",
+            "--spec",
+            spec,
+            "--place-only",
+            "--preparation",
+            "front",
+        ];
+        args.extend_from_slice(extra);
+        let o = demsweep(&args);
+        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+        assert!(o.status.success(), "{stdout}");
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with("placement:"))
+            .unwrap();
+        let d = trace_value(line, "packing_sha256").to_string();
+        assert!(
+            d.len() == 64 && d.chars().all(|c| c.is_ascii_hexdigit()),
+            "{line}"
+        );
+        d
+    };
+    let walls = digest(&[]);
+    assert_eq!(walls, digest(&[]));
+    assert_ne!(walls, digest(&["--lateral", "periodic"]));
 }
 
 /// The stdout of `demsweep bench --spec jobs/tiny.toml --prepare --trace-settle` (one

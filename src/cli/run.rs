@@ -77,7 +77,8 @@ pub struct BenchArgs {
     #[arg(long, requires = "prepare")]
     pub trace_settle: bool,
     /// Only place the advancing-front packing of the bed (no settle, no steps) and report
-    /// its grains, wall time and solid fraction: affordable for a paper-size bed.
+    /// its grains, wall time, solid fraction and digest (sha256 of the kept grains' x, y, z, r
+    /// as little-endian f64): affordable for a paper-size bed.
     #[arg(long, conflicts_with_all = ["prepare", "trace_settle"])]
     pub place_only: bool,
     /// Bench the bed of this run spec (TOML) instead of the bench bed (e.g. jobs/paper.toml).
@@ -290,18 +291,27 @@ fn place(spec: &RunSpec) -> Result<()> {
         .sum();
     // the fill height as a settled bed reports it: the mean column top
     let top = demsweep::dem::bed::surface_height(&g, (0.0, 0.0), None, b.d_max);
+    // what identifies the packing to the bit: each kept grain's x, y, z and r (m), in
+    // placement order, as little-endian f64
+    let mut bits = Vec::with_capacity(32 * n);
+    for (p, r) in g.pos.iter().zip(&g.radius) {
+        for v in [p.x, p.y, p.z, *r] {
+            bits.extend_from_slice(&v.to_le_bytes());
+        }
+    }
     println!(
         "placement: box {} x {} m, fill to {} m, {} sides: grains={n} (kept after the cut-back) \
          placement_s={wall:.2} (the margin above the fill included) grains_per_s={:.0} \
          solid_fraction={:.4} (over the fill height, the mean column top {top:.4} m) \
-         memory_estimate_gb={:.2}",
+         memory_estimate_gb={:.2} packing_sha256={}",
         b.width,
         b.length,
         b.height,
         spec.raw().bed.lateral,
         n as f64 / wall,
         volume / (b.width * b.length * top),
-        n as f64 * demsweep::dem::BYTES_PER_GRAIN / 1e9
+        n as f64 * demsweep::dem::BYTES_PER_GRAIN / 1e9,
+        demsweep::spec::sha256_hex(&bits)
     );
     Ok(())
 }
