@@ -39,7 +39,7 @@
 use super::contact::{contact_physics, hertz_mindlin, relative_velocity_body, sphere_plane, Laws};
 use super::intruder::Intruder;
 use super::lanes::{pair_law, Batch, LANES};
-use super::neighbors::{BodyOut, GrainSums, PairEquivalents, PairOut, Wall, INTRUDER};
+use super::neighbors::{BodyOut, GrainSums, PairEquivalents, PairOut, RowSums, Wall, INTRUDER};
 use super::vec3::Vec3;
 use std::marker::PhantomData;
 use std::ops::Range;
@@ -68,10 +68,16 @@ pub(crate) fn ring_len(reach: usize) -> usize {
     (reach + FLUSH_ROWS + 1).next_power_of_two()
 }
 
+/// Entries of a range's ring of [`RowSums`]: a power of two that holds every row from the
+/// oldest not yet gathered (at most [`FLUSH_ROWS`] rows back) to the current one.
+pub(crate) const ROW_RING: usize = (FLUSH_ROWS + 1).next_power_of_two();
+
 /// Entries of all the rings a pass over `n` grains with a list of reach `reach` uses on the
-/// current rayon pool: one ring per parallel range.
-pub(crate) fn ring_entries(n: usize, reach: usize) -> usize {
-    parallel_ranges(n, reach, rayon::current_num_threads()) * ring_len(reach)
+/// current rayon pool, one of each per parallel range: of running sums ([`ring_len`]) and of
+/// row sums ([`ROW_RING`]).
+pub(crate) fn ring_entries(n: usize, reach: usize) -> (usize, usize) {
+    let ranges = parallel_ranges(n, reach, rayon::current_num_threads());
+    (ranges * ring_len(reach), ranges * ROW_RING)
 }
 
 /// Asks the cache for the line at `p` (a hint: a prefetch never faults and reads nothing,
@@ -152,6 +158,9 @@ pub(crate) struct PassSlots<'a> {
     /// ([`ring_len`] entries, grain i at i & (len − 1)): the live ones are a few thousand
     /// grains, which stay in cache where a whole array's fresh lines would come from memory.
     pub ring: &'a mut [GrainSums],
+    /// The row sums of the grains gathered from running sums, in a ring per range
+    /// ([`ROW_RING`] entries, grain i at i & (len − 1)).
+    pub row_ring: &'a mut [RowSums],
     /// Per grain: the total force (N) and torque (N·m), written when the run ends.
     pub force: &'a mut [Vec3],
     pub torque: &'a mut [Vec3],
@@ -169,12 +178,14 @@ impl PassSlots<'_> {
         pairs_at: usize,
         bodies_at: usize,
         ring_at: usize,
+        row_ring_at: usize,
     ) -> (PassSlots<'_>, PassSlots<'_>) {
         let (h1, h2) = self.history.split_at_mut(pairs_at);
         let (t1, t2) = self.touched.split_at_mut(pairs_at);
         let (rf1, rf2) = self.row_force.split_at_mut(rows_at);
         let (rc1, rc2) = self.row_cross.split_at_mut(rows_at);
         let (s1, s2) = self.ring.split_at_mut(ring_at);
+        let (w1, w2) = self.row_ring.split_at_mut(row_ring_at);
         let (f1, f2) = self.force.split_at_mut(rows_at);
         let (q1, q2) = self.torque.split_at_mut(rows_at);
         let (o1, o2) = self.body_out.split_at_mut(bodies_at);
@@ -186,6 +197,7 @@ impl PassSlots<'_> {
                 row_force: rf1,
                 row_cross: rc1,
                 ring: s1,
+                row_ring: w1,
                 force: f1,
                 torque: q1,
                 body_out: o1,
@@ -197,6 +209,7 @@ impl PassSlots<'_> {
                 row_force: rf2,
                 row_cross: rc2,
                 ring: s2,
+                row_ring: w2,
                 force: f2,
                 torque: q2,
                 body_out: o2,
@@ -375,7 +388,7 @@ pub(crate) unsafe fn run_force_pass(
     );
     let ranges = parallel_ranges(n, ctx.reach, rayon::current_num_threads());
     assert_eq!(
-        slots.ring.len(),
+        (slots.ring.len(), slots.row_ring.len()),
         ring_entries(n, ctx.reach),
         "the sweep's rings do not match {ranges} ranges"
     );
@@ -590,7 +603,9 @@ fn sweep(
     let (right_started, right_finished) = (AtomicBool::new(false), AtomicBool::new(false));
     let (left, right) = {
         let ring_at = (mid_range - ranges.start) * ring_len(ctx.reach);
-        let (mut s1, mut s2) = slots.split_at(mid - rows.start, pairs_at, bodies_at, ring_at);
+        let row_ring_at = (mid_range - ranges.start) * ROW_RING;
+        let (mut s1, mut s2) =
+            slots.split_at(mid - rows.start, pairs_at, bodies_at, ring_at, row_ring_at);
         let left_edges = Edges {
             left: edges.left,
             right: Some(&edge),
@@ -830,9 +845,7 @@ fn sweep_rows(
                     &mut max_disp2,
                 );
             }
-            let sums = &mut slots.ring[i & mask];
-            sums.row_force = Vec3::ZERO;
-            sums.row_cross = Vec3::ZERO;
+            slots.row_ring[i & (ROW_RING - 1)] = RowSums::default();
         } else {
             slots.row_force[i - row_base] = Vec3::ZERO;
             slots.row_cross[i - row_base] = Vec3::ZERO;
@@ -986,7 +999,7 @@ fn pair_batch(
             };
         }
         if zone.contains(&(row_base + row)) {
-            let sums = &mut slots.ring[(row_base + row) & mask];
+            let sums = &mut slots.row_ring[(row_base + row) & (ROW_RING - 1)];
             sums.row_force += force;
             sums.row_cross += cross;
         } else {
@@ -1014,7 +1027,8 @@ fn gather_grain(
     let (mut f, mut cross) = match sums {
         Sums::Running => {
             let s = slots.ring[i & (slots.ring.len() - 1)];
-            (s.run_force + s.row_force, s.run_cross + s.row_cross)
+            let row = slots.row_ring[i & (ROW_RING - 1)];
+            (s.run_force + row.row_force, s.run_cross + row.row_cross)
         }
         Sums::Slots => {
             let mut f = ctx.gravity * m;

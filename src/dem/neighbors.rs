@@ -167,15 +167,22 @@ pub struct BodyOut {
     pub rim: bool,
 }
 
-/// The sums a grain's gather adds up, kept while its rows are swept (force-pass scratch): the
-/// running sums of the pairs where it is the upper partner (from gravity) and its own row's.
+/// The running sums a grain's gather adds up, kept from the first row that lists it to its
+/// gather (force-pass scratch): those of the pairs where it is the upper partner.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct GrainSums {
     /// Gravity minus the forces of the pairs where the grain is the upper partner, N.
     pub run_force: Vec3,
     /// Those pairs' summed n × F_t, N.
     pub run_cross: Vec3,
-    /// The forces of the grain's own row (its pairs with higher partners), N.
+}
+
+/// The sums of a grain's own row (its pairs with higher partners), kept from the row's start
+/// to the grain's gather, at most [`super::force_pass::FLUSH_ROWS`] rows later
+/// (force-pass scratch).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RowSums {
+    /// The forces of the row's pairs, N.
     pub row_force: Vec3,
     /// Their summed n × F_t, N.
     pub row_cross: Vec3,
@@ -220,6 +227,10 @@ pub struct PairList {
     /// gathers from running sums (see `GrainSums`; sized by `force_pass::ring_entries`).
     #[serde(skip)]
     pub(crate) ring: Vec<GrainSums>,
+    /// Scratch of the force pass: per parallel range, a ring of its rows' sums (see
+    /// `RowSums`; `force_pass::ROW_RING` entries a range).
+    #[serde(skip)]
+    pub(crate) row_ring: Vec<RowSums>,
     /// The largest j − i of a listed pair (i, j) (derived).
     #[serde(skip)]
     pub(crate) reach: usize,
@@ -555,6 +566,7 @@ pub fn rebuild(
     old_pairs.touched = Vec::new();
     old_pairs.row_cross = Vec::new();
     old_pairs.ring = Vec::new();
+    old_pairs.row_ring = Vec::new();
     old_bodies.out = Vec::new();
     let grains_ref = &*grains;
     let shifts = period.map_or([Vec3::ZERO; 9], |p| p.shifts());

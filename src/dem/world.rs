@@ -20,7 +20,9 @@ use super::force_pass::{
 };
 use super::grains::Grains;
 use super::intruder::{Face, Intruder};
-use super::neighbors::{rebuild, BodyList, BodyOut, GrainSums, PairList, Period, Wall, INTRUDER};
+use super::neighbors::{
+    rebuild, BodyList, BodyOut, GrainSums, PairList, Period, RowSums, Wall, INTRUDER,
+};
 use super::vec3::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -230,7 +232,8 @@ impl World {
         // rings of sums
         let pair = self.pairs.len() * (4 + 24 + 48 + 1 + 4 + 16)
             + 2 * 4 * (n + 1)
-            + self.pairs.ring.len() * std::mem::size_of::<GrainSums>();
+            + self.pairs.ring.len() * std::mem::size_of::<GrainSums>()
+            + self.pairs.row_ring.len() * std::mem::size_of::<RowSums>();
         let body =
             self.bodies.body.len() * (1 + 4 + 24 + std::mem::size_of::<BodyOut>()) + 4 * (n + 1);
         grain + pair + body
@@ -403,9 +406,12 @@ impl World {
         let n = g.len();
         let pairs = &mut self.pairs;
         // one ring of sums per parallel range (grown, never shrunk: no allocation per step)
-        let ring = ring_entries(n, pairs.reach);
+        let (ring, row_ring) = ring_entries(n, pairs.reach);
         if pairs.ring.len() < ring {
             pairs.ring.resize(ring, GrainSums::default());
+        }
+        if pairs.row_ring.len() < row_ring {
+            pairs.row_ring.resize(row_ring, RowSums::default());
         }
         let ctx = PassCtx {
             offsets: &pairs.offsets,
@@ -439,6 +445,7 @@ impl World {
             row_force: &mut pairs.row_force,
             row_cross: &mut pairs.row_cross,
             ring: &mut pairs.ring[..ring],
+            row_ring: &mut pairs.row_ring[..row_ring],
             force: &mut g.force,
             torque: &mut g.torque,
             body_out: &mut self.bodies.out,
