@@ -178,7 +178,7 @@ pub struct GrainSums {
 }
 
 /// The sums of a grain's own row (its pairs with higher partners), kept from the row's start
-/// to the grain's gather, at most [`super::force_pass::FLUSH_ROWS`] rows later
+/// to the grain's gather, at most `force_pass::FLUSH_ROWS` rows later
 /// (force-pass scratch).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct RowSums {
