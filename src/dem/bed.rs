@@ -857,26 +857,29 @@ impl BedBuilder {
         self.world.grains.len()
     }
 
-    /// Whether the next check interval damps the bounce: the first
-    /// [`bounce_damping_steps`] of each placement by the advancing front.
-    fn damps_bounce(&self) -> bool {
+    /// Whether the bed was placed by the advancing front (and so settles as one).
+    fn placed_by_front(&self) -> bool {
         matches!(
             self.source,
             Source::Poured {
                 front_height: Some(_),
                 ..
             }
-        ) && self.world.steps < bounce_damping_steps(self.world.dt)
+        )
+    }
+
+    /// Whether the next check interval damps the bounce: the first
+    /// [`bounce_damping_steps`] of each placement by the advancing front.
+    fn damps_bounce(&self) -> bool {
+        self.placed_by_front() && self.world.steps < bounce_damping_steps(self.world.dt)
     }
 
     /// Steps between two rest checks of this preparation.
     fn check_every(&self) -> u64 {
-        match self.source {
-            Source::Poured {
-                front_height: Some(_),
-                ..
-            } => FRONT_CHECK_EVERY,
-            _ => CHECK_EVERY,
+        if self.placed_by_front() {
+            FRONT_CHECK_EVERY
+        } else {
+            CHECK_EVERY
         }
     }
 
@@ -902,17 +905,18 @@ impl BedBuilder {
             return Phase::Done;
         }
         let damping = self.damps_bounce();
+        let steps = self.check_every();
         if damping {
             let share =
                 1.0 - (-(BOUNCE_DAMPING_EVERY as f64) * self.world.dt / BOUNCE_DAMPING_TIME).exp();
-            for _ in 0..FRONT_CHECK_EVERY / BOUNCE_DAMPING_EVERY {
+            for _ in 0..steps / BOUNCE_DAMPING_EVERY {
                 self.world.run(BOUNCE_DAMPING_EVERY);
                 damp_slab_bounce(&mut self.world.grains, self.spec.bed.d_max, share);
             }
         } else {
-            self.world.run(self.check_every());
+            self.world.run(steps);
         }
-        self.phase_steps += self.check_every();
+        self.phase_steps += steps;
         let pe = self.world.grains.potential_energy(GRAVITY);
         let ke = self.world.grains.kinetic_energy();
         self.ke_over_pe = if pe > 0.0 { ke / pe } else { 0.0 };

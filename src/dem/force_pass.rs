@@ -72,6 +72,12 @@ pub(crate) fn ring_len(reach: usize) -> usize {
 /// oldest not yet gathered (at most [`FLUSH_ROWS`] rows back) to the current one.
 pub(crate) const ROW_RING: usize = (FLUSH_ROWS + 1).next_power_of_two();
 
+/// Grain i's entry in its range's ring of [`RowSums`].
+#[inline(always)]
+fn row_entry(i: usize) -> usize {
+    i & (ROW_RING - 1)
+}
+
 /// Entries of all the rings a pass over `n` grains with a list of reach `reach` uses on the
 /// current rayon pool, one of each per parallel range: of running sums ([`ring_len`]) and of
 /// row sums ([`ROW_RING`]).
@@ -845,7 +851,7 @@ fn sweep_rows(
                     &mut max_disp2,
                 );
             }
-            slots.row_ring[i & (ROW_RING - 1)] = RowSums::default();
+            slots.row_ring[row_entry(i)] = RowSums::default();
         } else {
             slots.row_force[i - row_base] = Vec3::ZERO;
             slots.row_cross[i - row_base] = Vec3::ZERO;
@@ -999,7 +1005,7 @@ fn pair_batch(
             };
         }
         if zone.contains(&(row_base + row)) {
-            let sums = &mut slots.row_ring[(row_base + row) & (ROW_RING - 1)];
+            let sums = &mut slots.row_ring[row_entry(row_base + row)];
             sums.row_force += force;
             sums.row_cross += cross;
         } else {
@@ -1027,7 +1033,7 @@ fn gather_grain(
     let (mut f, mut cross) = match sums {
         Sums::Running => {
             let s = slots.ring[i & (slots.ring.len() - 1)];
-            let row = slots.row_ring[i & (ROW_RING - 1)];
+            let row = slots.row_ring[row_entry(i)];
             (s.run_force + row.row_force, s.run_cross + row.row_cross)
         }
         Sums::Slots => {

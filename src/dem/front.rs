@@ -291,15 +291,16 @@ impl Front {
                 }
             }
         }
-        let overlaps = |k: u32| {
+        // written as "clear of k" so that a NaN distance counts as in the way
+        let clear_of = |k: u32| {
             let c = self.centre_near(k, p);
             let reach = (r + self.radius[k as usize]) * tol;
-            (p - c).norm2() < reach * reach
+            (p - c).norm2() >= reach * reach
         };
-        if near.get(*blocker).is_some_and(|&k| overlaps(k)) {
+        if near.get(*blocker).is_some_and(|&k| !clear_of(k)) {
             return false;
         }
-        match near.iter().position(|&k| overlaps(k)) {
+        match near.iter().position(|&k| !clear_of(k)) {
             Some(at) => {
                 *blocker = at;
                 false
