@@ -284,10 +284,15 @@ pub async fn status(client: &ApiClient, sweep: i64) -> Result<String> {
 }
 
 /// `demsweep table k-mu --sweep ID --format F`: the table as the server renders it.
-pub async fn k_mu_table(client: &ApiClient, sweep: i64, format: &str) -> Result<String> {
+pub async fn k_mu_table(
+    client: &ApiClient,
+    sweep: i64,
+    format: &str,
+    estimator: crate::analysis::Estimator,
+) -> Result<String> {
     client
         .get_text(
-            &format!("/api/v1/tables/k-mu?sweep={sweep}&format={format}"),
+            &format!("/api/v1/tables/k-mu?sweep={sweep}&format={format}&estimator={estimator}"),
             "*/*",
         )
         .await

@@ -67,8 +67,19 @@ pub enum CurveError {
     Empty,
     #[error("wrong header: expected `{CSV_HEADER}`, found `{0}`")]
     Header(String),
-    #[error("line {line}: expected 7 comma-separated values, found {found}")]
-    Columns { line: usize, found: usize },
+    #[error("line {line}: expected {expected} comma-separated values (one per header column), found {found}")]
+    Columns {
+        line: usize,
+        expected: usize,
+        found: usize,
+    },
+    #[error("no `{column}` column: a curve needs `depth_m` (m) and `f_bottom_n` (N); the header is `{header}`")]
+    Missing {
+        column: &'static str,
+        header: String,
+    },
+    #[error("column `{0}` appears twice in the header")]
+    Duplicate(&'static str),
     #[error("line {line}, column `{column}`: `{text}` is not a finite number")]
     Value {
         line: usize,
@@ -160,35 +171,68 @@ impl Curve {
         Ok(())
     }
 
-    /// Reads the CSV text; every value must be a finite number.
+    /// Reads the CSV text this program writes: the header must be [`CSV_HEADER`] exactly
+    /// (a worker's upload, a stored curve); every value must be a finite number.
     pub fn from_csv(text: &str) -> Result<Curve, CurveError> {
+        let header = text
+            .lines()
+            .find(|l| !l.trim().is_empty())
+            .ok_or(CurveError::Empty)?;
+        if header.trim() != CSV_HEADER {
+            return Err(CurveError::Header(header.trim().to_string()));
+        }
+        Self::from_csv_columns(text)
+    }
+
+    /// Reads a curve from anyone's CSV by column name: `depth_m` (m) and `f_bottom_n` (N)
+    /// are required, the other force columns of [`CSV_HEADER`] are optional (0 where absent)
+    /// and may come in any order, unknown columns are ignored. Every value read must be a
+    /// finite number.
+    pub fn from_csv_columns(text: &str) -> Result<Curve, CurveError> {
         let mut lines = text
             .lines()
             .enumerate()
             .filter(|(_, l)| !l.trim().is_empty());
         let (_, header) = lines.next().ok_or(CurveError::Empty)?;
-        if header.trim() != CSV_HEADER {
-            return Err(CurveError::Header(header.trim().to_string()));
+        let names: Vec<&str> = header.split(',').map(str::trim).collect();
+        // where each known column sits in the file, if it is there
+        let mut at = [None; 7];
+        for (c, name) in COLUMNS.iter().enumerate() {
+            let mut found = names.iter().enumerate().filter(|(_, n)| *n == name);
+            at[c] = found.next().map(|(i, _)| i);
+            if found.next().is_some() {
+                return Err(CurveError::Duplicate(name));
+            }
+        }
+        for required in [0, 1] {
+            if at[required].is_none() {
+                return Err(CurveError::Missing {
+                    column: COLUMNS[required],
+                    header: header.trim().to_string(),
+                });
+            }
         }
         let mut samples = Vec::new();
         for (k, line) in lines {
             let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-            if fields.len() != 7 {
+            if fields.len() != names.len() {
                 return Err(CurveError::Columns {
                     line: k + 1,
+                    expected: names.len(),
                     found: fields.len(),
                 });
             }
             let mut v = [0.0; 7];
-            for c in 0..7 {
-                v[c] = fields[c]
+            for (c, slot) in at.iter().enumerate() {
+                let Some(i) = *slot else { continue };
+                v[c] = fields[i]
                     .parse::<f64>()
                     .ok()
                     .filter(|x| x.is_finite())
                     .ok_or_else(|| CurveError::Value {
                         line: k + 1,
                         column: COLUMNS[c],
-                        text: fields[c].to_string(),
+                        text: fields[i].to_string(),
                     })?;
             }
             samples.push(CurveSample {
@@ -261,6 +305,30 @@ mod tests {
         let mut c = run(&whole);
         c.samples[3].f_lat_normal_n = -1.0;
         assert!(c.check_whole_run(l, dz).unwrap_err().contains(">= 0"));
+    }
+
+    #[test]
+    fn a_curve_from_anywhere_is_read_by_column_name() {
+        let two = "f_bottom_n,time_s,depth_m\n0,0.1,-0.001\n2.5,0.2,0.001\n";
+        let c = Curve::from_csv_columns(two).unwrap();
+        assert_eq!(c.len(), 2);
+        assert_eq!(
+            (c.samples[1].depth_m, c.samples[1].f_bottom_n),
+            (0.001, 2.5)
+        );
+        assert_eq!(c.samples[1].f_total_z_n, 0.0, "absent columns read as 0");
+        // the strict reader refuses the same text, the by-name one reads its own format
+        assert!(matches!(Curve::from_csv(two), Err(CurveError::Header(_))));
+        let own = Curve::from_csv_columns(&c.to_csv()).unwrap();
+        assert_eq!(own, c);
+        match Curve::from_csv_columns("depth_m,f_total_z_n\n0.1,2\n") {
+            Err(CurveError::Missing { column, .. }) => assert_eq!(column, "f_bottom_n"),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(
+            Curve::from_csv_columns("depth_m,f_bottom_n,depth_m\n"),
+            Err(CurveError::Duplicate("depth_m"))
+        );
     }
 
     #[test]

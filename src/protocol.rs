@@ -11,7 +11,6 @@
 //! Units: times are Unix milliseconds (`*_at`, `first_seen`, `last_seen`, `lease_expires`),
 //! durations say theirs in the name (`_ms`, `_s`), depths are metres.
 
-use crate::analysis::CurveFit;
 use crate::curve::CurveSample;
 use crate::runner::RunRecord;
 use crate::spec::RawRunSpec;
@@ -341,26 +340,8 @@ impl Progress {
     }
 }
 
-/// A run's fit as stored: `fit.json`, or why the curve could not be fitted.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum FitOutcome {
-    Fit(Box<CurveFit>),
-    Error {
-        /// Why the fit failed.
-        error: String,
-    },
-}
-
-impl FitOutcome {
-    /// The fit, when there is one.
-    pub fn fit(&self) -> Option<&CurveFit> {
-        match self {
-            FitOutcome::Fit(f) => Some(f),
-            FitOutcome::Error { .. } => None,
-        }
-    }
-}
+/// A run's fit as stored (`fit.json`, or why the curve could not be fitted).
+pub use crate::analysis::FitOutcome;
 
 /// `GET /runs/{id}`, and the items of `GET /runs` (without `spec`, `metrics` and
 /// `lease_expires`, which only the single run carries).
@@ -470,6 +451,10 @@ pub struct KMuQuery {
     /// json (default, or csv with `Accept: text/csv`), md or csv.
     #[param(inline)]
     pub format: Option<TableFormat>,
+    /// Which slope and h0 the rows read: `deep` (default, the primary slope) or
+    /// `two-segment`.
+    #[param(inline)]
+    pub estimator: Option<crate::analysis::Estimator>,
 }
 
 /// `GET /tables/field` parameters.
@@ -484,6 +469,10 @@ pub struct FieldQuery {
     /// json (default, or csv with `Accept: text/csv`), md or csv.
     #[param(inline)]
     pub format: Option<TableFormat>,
+    /// Which slope and h0 the rows read: `deep` (default, the primary slope) or
+    /// `two-segment`.
+    #[param(inline)]
+    pub estimator: Option<crate::analysis::Estimator>,
 }
 
 // ------------------------------------------------------------------------ workers

@@ -1,7 +1,7 @@
 //! Running one penetration with files around it: the settled-bed cache, checkpoints and the
 //! run's output folder (README "Running a penetration"). The CLI and the worker both use it.
 
-use crate::analysis::{fit_curve, CurveFit, FitOptions, Normalisation};
+use crate::analysis::{fit_curve, CurveFit, FitOptions, FitOutcome, Normalisation};
 use crate::curve::{Curve, CurveError};
 use crate::dem::bed::{bed_key, check_packing, Bed, BedBuilder, Phase};
 use crate::dem::packing::Packing;
@@ -353,17 +353,10 @@ pub fn run_penetration(
 /// The default analysis of a finished run (`fit.json`): the linear model, surface origin,
 /// with the bed's solid fraction for the bulk basis. A curve that cannot be fitted gives
 /// `{"error": "<reason>"}`.
-pub fn default_fit(
-    spec: &RunSpec,
-    curve: &Curve,
-    solid_fraction: Option<f64>,
-) -> serde_json::Value {
-    let fit = Normalisation::from_spec(spec, solid_fraction)
-        .and_then(|norm| fit_curve(curve, &norm, &FitOptions::default()));
-    match fit {
-        Ok(f) => serde_json::to_value(&f).unwrap_or(serde_json::Value::Null),
-        Err(e) => e.to_json(),
-    }
+pub fn default_fit(spec: &RunSpec, curve: &Curve, solid_fraction: Option<f64>) -> FitOutcome {
+    Normalisation::from_spec(spec, solid_fraction)
+        .and_then(|norm| fit_curve(curve, &norm, &FitOptions::default()))
+        .into()
 }
 
 /// File names inside a run folder.
@@ -379,7 +372,7 @@ pub fn write_run_dir(
     spec: &RunSpec,
     curve: &Curve,
     record: &RunRecord,
-) -> Result<serde_json::Value, RunError> {
+) -> Result<FitOutcome, RunError> {
     write_json(&dir.join(SPEC_FILE), spec.raw())?;
     write_atomic(&dir.join(CURVE_FILE), curve.to_csv().as_bytes())?;
     write_json(&dir.join(RUN_FILE), record)?;
@@ -403,7 +396,8 @@ pub struct RunDir {
     pub curve: Curve,
     /// `run.json`, when present.
     pub record: Option<RunRecord>,
-    /// `fit.json`, when present and a fit (not an error).
+    /// The fit: `fit.json` when today's estimators made it, else the curve refitted with
+    /// the defaults; `None` when the curve cannot be fitted.
     pub fit: Option<CurveFit>,
 }
 
@@ -422,16 +416,28 @@ pub fn read_run_dir(dir: &Path) -> Result<RunDir, RunError> {
         path: spec_path,
         source,
     })?;
-    let curve = Curve::from_csv(&read(CURVE_FILE)?).map_err(|source| RunError::Curve {
+    let curve = Curve::from_csv_columns(&read(CURVE_FILE)?).map_err(|source| RunError::Curve {
         path: dir.join(CURVE_FILE),
         source,
     })?;
-    let record = read(RUN_FILE)
+    let record: Option<RunRecord> = read(RUN_FILE)
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
-    let fit = read(FIT_FILE)
+    // fit.json when today's estimators made it; otherwise (absent, or older) the curve is
+    // refitted, so that tables over folders read the same estimators as the service's
+    let stored = read(FIT_FILE)
         .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
+        .and_then(|t| serde_json::from_str::<FitOutcome>(&t).ok())
+        .filter(FitOutcome::is_current);
+    let fit = stored
+        .unwrap_or_else(|| {
+            default_fit(
+                &spec,
+                &curve,
+                record.as_ref().map(|r| r.metrics.solid_fraction),
+            )
+        })
+        .into_fit();
     Ok(RunDir {
         spec,
         curve,

@@ -158,12 +158,14 @@ pub enum ReplicateTarget {
 }
 
 impl ReplicateTarget {
-    /// The target's value in a run's fit (`None` without a fit or, for K, with k ≤ 0).
+    /// The target's value in a run's fit by the primary estimator (`None` without one or,
+    /// for K, with k ≤ 0).
     pub fn of(self, fit: &crate::analysis::fit::CurveFit) -> Option<f64> {
+        let e = fit.estimate(crate::analysis::Estimator::Deep)?;
         match self {
-            ReplicateTarget::Slope => Some(fit.slope),
-            ReplicateTarget::SlopeLg => fit.k_lg,
-            ReplicateTarget::Breakpoint => Some(fit.h0_over_r),
+            ReplicateTarget::Slope => Some(e.k),
+            ReplicateTarget::SlopeLg => e.k_lg,
+            ReplicateTarget::Breakpoint => Some(e.h0_over_r).filter(|h| h.is_finite()),
         }
     }
 
@@ -213,12 +215,34 @@ impl Replicates {
         }
     }
 
-    fn check(&self, grid: &BTreeMap<String, Vec<Value>>) -> Result<(), SweepError> {
+    fn check(&self, grid: &BTreeMap<String, Vec<Value>>, base_seed: u64) -> Result<(), SweepError> {
         self.check_rule()?;
         if grid.keys().any(|k| k.split('+').any(|p| p == SEED_FIELD)) {
             return Err(SweepError::new(
                 format!("grid.\"{SEED_FIELD}\""),
                 "with `[replicates]` the seeds are the replicates: drop the bed.seed axis",
+            ));
+        }
+        // a whole `bed` table on an axis sets the seed too: its seeds would be replaced by
+        // the replicates' and its points become the same runs
+        for (key, values) in grid {
+            if key.split('+').any(|p| p == "bed") && values.iter().any(|v| v.get("seed").is_some())
+            {
+                return Err(SweepError::new(
+                    format!("grid.\"{key}\""),
+                    "with `[replicates]` the seeds are the replicates: no `seed` in a bed table on an axis",
+                ));
+            }
+        }
+        // every seed `max` may need must exist
+        if base_seed.checked_add(self.max as u64 - 1).is_none() {
+            return Err(SweepError::new(
+                "base.bed.seed",
+                format!(
+                    "with max = {} the replicates' seeds run to bed.seed + {}, past the largest seed",
+                    self.max,
+                    self.max - 1
+                ),
             ));
         }
         Ok(())
@@ -400,10 +424,36 @@ impl SweepSpec {
                     "must list at least one value",
                 ));
             }
+            // every byte of a key is stored in each run's parameters: a path named twice
+            // would only multiply them
+            let parts: Vec<&str> = key.split('+').collect();
+            if let Some(dup) = parts
+                .iter()
+                .enumerate()
+                .find(|(i, p)| parts[..*i].contains(p))
+            {
+                return Err(SweepError::new(
+                    format!("grid.\"{key}\""),
+                    format!("names `{}` twice: each field once in a key", dup.1),
+                ));
+            }
+            if let Some((i, v)) = values
+                .iter()
+                .enumerate()
+                .find(|(i, v)| values[..*i].contains(v))
+            {
+                return Err(SweepError::new(
+                    format!("grid.\"{key}\""),
+                    format!(
+                        "value {i} repeats the value {v}: each value once on an axis (more runs \
+                         of one point are seeds)"
+                    ),
+                ));
+            }
         }
         let n = self.run_count();
         if let Some(r) = &self.replicates {
-            r.check(&self.grid)?;
+            r.check(&self.grid, base.bed.seed)?;
             let worst = n.saturating_mul(r.max);
             if worst > max_runs {
                 return Err(SweepError::new(
@@ -831,6 +881,68 @@ max_points = 5
         assert_eq!(runs[1].spec.material.friction_pp.get(), 0.2);
         assert_eq!(runs[3].spec.bed.seed, 2);
         assert_eq!(runs[0].spec.bed.width, 0.026);
+    }
+
+    #[test]
+    fn a_key_naming_a_field_twice_or_an_axis_repeating_a_value_is_refused() {
+        let twice = r#"name = "t"
+[grid]
+"material.friction_pp+material.friction_pp" = [0.2, 0.3]
+"#;
+        let e = SweepSpec::from_toml(twice)
+            .unwrap()
+            .expand(100)
+            .unwrap_err();
+        assert_eq!(
+            e.field,
+            "grid.\"material.friction_pp+material.friction_pp\""
+        );
+        assert!(e.rule.contains("twice"), "{e}");
+        let repeated = r#"name = "t"
+[grid]
+"solver.skin" = [0.0005, 0.0004, 0.0005]
+"#;
+        let e = SweepSpec::from_toml(repeated)
+            .unwrap()
+            .expand(100)
+            .unwrap_err();
+        assert_eq!(e.field, "grid.\"solver.skin\"", "{e}");
+        assert!(e.rule.contains("value 2 repeats the value 0.0005"), "{e}");
+    }
+
+    #[test]
+    fn replicates_refuse_seeds_set_by_a_bed_table_and_seeds_past_the_largest() {
+        let table = r#"name = "t"
+[grid]
+bed = [{ seed = 5 }, { seed = 9 }]
+[replicates]
+target = "k"
+rel_ci = 0.05
+"#;
+        let e = SweepSpec::from_toml(table)
+            .unwrap()
+            .expand(100)
+            .unwrap_err();
+        assert_eq!(e.field, "grid.\"bed\"", "{e}");
+        let high = |seed: u64| {
+            serde_json::json!({
+                "name": "t",
+                "base": { "bed": { "seed": seed } },
+                "grid": { "material.friction_pp": [0.2] },
+                "replicates": { "target": "k", "rel_ci": 0.05, "max": 4 },
+            })
+            .to_string()
+        };
+        let e = SweepSpec::from_json(&high(u64::MAX - 2))
+            .unwrap()
+            .expand(100)
+            .unwrap_err();
+        assert_eq!(e.field, "base.bed.seed", "{e}");
+        // the largest base whose four seeds all exist is accepted
+        assert!(SweepSpec::from_json(&high(u64::MAX - 3))
+            .unwrap()
+            .expand(100)
+            .is_ok());
     }
 
     #[test]

@@ -8,6 +8,9 @@
 #                                   and a later `run` goes on where it stopped
 #   studies/confinement.sh report   tables and figure from what has finished
 #   studies/confinement.sh floor    the floor-distance job (jobs/confinement-floor.toml)
+#   studies/confinement.sh tables   docs/confinement/k_width.*: the field table of every
+#                                   finished run, fitted by today's estimators (run folders
+#                                   from results.sql, studies/to_dirs.py; any solver version)
 #   studies/confinement.sh snapshot write the finished results to studies/confinement/results.sql
 #
 # Server, results.sql, workers: studies/lib.sh. DS=/path/to/demsweep uses another binary.
@@ -18,6 +21,17 @@ source studies/lib.sh
 mkdir -p docs/confinement
 
 case "${1:-run}" in
+  tables)
+    dirs=$(mktemp -d)
+    python3 studies/to_dirs.py "$DIR" "$dirs"
+    now=target/release/demsweep
+    for f in md csv json; do
+      "$now" table field bed.width+bed.length "$dirs"/*/ --format $f > docs/confinement/k_width.$f
+    done
+    "$now" table field bed.width+bed.length "$dirs"/*/ --format md \
+      --plot docs/confinement/k_width.svg --x-scale 100 --x-label "box side W/R̃ (R̃ = 10 mm)" > /dev/null
+    rm -rf "$dirs"
+    ;;
   run)
     start_server
     for seed in 1 2 3; do

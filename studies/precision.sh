@@ -71,6 +71,7 @@ case "${1:-run}" in
     "$DS" table k-mu --sweep "$adaptive_k" --format md > "$OUT/kmu-adaptive-K.md"
     "$DS" table k-mu --sweep "$fixed3" --format md > "$OUT/kmu-fixed3.md"
     "$DS" table k-mu --sweep "$fixed" --format md > "$OUT/kmu-fixed12.md"
+    "$DS" table k-mu --sweep "$fixed" --format md --estimator two-segment > "$OUT/kmu-fixed12-two-segment.md"
     "$DS" report --sweep "$adaptive" --out "$OUT/report-adaptive"
     python3 studies/precision_compare.py "$DEMSWEEP_SERVER" "$DEMSWEEP_TOKEN" fixed3="$fixed3" \
       adaptive="$adaptive" adaptive-K="$adaptive_k" planned="$planned" planned-K="$planned_k" \

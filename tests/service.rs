@@ -280,6 +280,125 @@ impl Server {
 }
 
 /// A ~470-grain bed (as in tests/cli.rs): a few seconds per run.
+/// Two sweeps sharing their runs, one worker: a loose target met at its first seeds (K of
+/// seeds 5–7 on the tiny bed at μ 0.5: 2.131, 1.906, 1.383, ±53%) and an impossible one. Each completion answers the other sweep's queued twin from the cache, and
+/// that twin's point is decided too: the impossible sweep ends at its max, not at the seeds
+/// the loose one happened to run.
+#[test]
+fn a_twin_answered_from_the_cache_is_decided_for_in_its_own_sweep() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("twins", &[]);
+    let sweep = |name: &str, rel_ci: f64, min: usize, max: usize| {
+        json!({ "name": name, "base": base(0.05),
+                "grid": { "material.friction_pp": [0.5] },
+                "replicates": { "target": "K", "rel_ci": rel_ci, "min": min, "max": max } })
+    };
+    let (code, loose) = srv.post("/api/v1/sweeps", &srv.submit, &sweep("loose", 0.99, 3, 5));
+    assert_eq!(code, 201, "{loose}");
+    let (code, tight) = srv.post("/api/v1/sweeps", &srv.submit, &sweep("tight", 1e-9, 2, 3));
+    assert_eq!(code, 201, "{tight}");
+    let _w = srv.worker("w1", &[]);
+    let l = srv.wait_sweep(loose["id"].as_i64().unwrap(), 300, all_settled);
+    let t = srv.wait_sweep(tight["id"].as_i64().unwrap(), 300, all_settled);
+    assert_eq!(n(&l, "done"), 3, "the loose target is met at min: {l}");
+    assert_eq!(n(&t, "done"), 3, "the impossible one runs to its max: {t}");
+}
+
+/// Hostile requests get a JSON error naming the rule, and change nothing: unknown routes and
+/// methods, a body that says it is not JSON, a grid key naming a field twice or an axis
+/// repeating a value, a table of a field no run has, a worker's failure message of 750 kB with
+/// newlines (stored cut, logged escaped), and cancelling a sweep that has finished.
+#[test]
+fn hostile_requests_are_refused_or_bounded_with_a_json_error() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let srv = Server::start("hostile", &["--max-attempts", "1"]);
+    let json_error = |code: u16, text: &str, want: u16| {
+        assert_eq!(code, want, "{text}");
+        let v: Value = serde_json::from_str(text).unwrap_or_else(|_| panic!("not JSON: {text:?}"));
+        assert!(v["error"].is_string(), "{v}");
+        v
+    };
+    let (code, text) = srv
+        .http("GET", "/api/v1/nowhere", Some(&srv.submit), None)
+        .unwrap();
+    json_error(code, &text, 404);
+    let (code, text) = srv
+        .http("DELETE", "/api/v1/sweeps", Some(&srv.submit), None)
+        .unwrap();
+    json_error(code, &text, 405);
+    let sweep =
+        json!({ "name": "h", "base": base(0.05), "grid": { "material.friction_pp": [0.5] } });
+    let resp = reqwest::blocking::Client::new()
+        .post(format!("{}/api/v1/sweeps", srv.url()))
+        .bearer_auth(&srv.submit)
+        .header(reqwest::header::CONTENT_TYPE, "text/plain")
+        .body(sweep.to_string())
+        .send()
+        .unwrap();
+    let code = resp.status().as_u16();
+    json_error(code, &resp.text().unwrap(), 415);
+    let mut twice = sweep.clone();
+    twice["grid"] = json!({ "material.friction_pp+material.friction_pp": [0.5] });
+    assert_refused(
+        &srv,
+        &twice,
+        "grid.\"material.friction_pp+material.friction_pp\"",
+    );
+    let mut repeated = sweep.clone();
+    repeated["grid"] = json!({ "solver.skin": [0.0005, 0.0005] });
+    assert_refused(&srv, &repeated, "grid.\"solver.skin\"");
+    assert_eq!(srv.get("/api/v1/sweeps")["total"], 0, "nothing was created");
+
+    let id = srv.submit(&sweep);
+    let (code, text) = srv
+        .http(
+            "GET",
+            &format!("/api/v1/tables/field?sweep={id}&field=../../etc/passwd"),
+            Some(&srv.submit),
+            None,
+        )
+        .unwrap();
+    assert_eq!(json_error(code, &text, 422)["field"], "field");
+    // the worker protocol by hand: lease the run, fail it with a huge message
+    let (code, lease) = srv.post("/api/v1/leases", &srv.work, &json!({ "worker": "h" }));
+    assert_eq!(code, 200, "{lease}");
+    let huge = "line\n".repeat(150_000);
+    let (code, v) = srv.post(
+        &format!("/api/v1/leases/{}/fail", lease["lease"].as_str().unwrap()),
+        &srv.work,
+        &json!({ "error": huge }),
+    );
+    assert_eq!((code, v["state"].clone()), (200, json!("failed")), "{v}");
+    let run = srv.get(&format!("/api/v1/runs/{}", lease["run_id"]));
+    let stored = run["last_error"].as_str().unwrap();
+    assert!(
+        stored.len() < 4200 && stored.contains("cut from 750000 bytes"),
+        "{}",
+        stored.len()
+    );
+    let log = std::fs::read_to_string(srv.dir.join("server.log")).unwrap_or_default();
+    assert!(
+        !log.lines().any(|l| l == "line"),
+        "a worker's newlines became log lines"
+    );
+    // every run ended: the sweep is finished, and cancel changes nothing
+    let before = srv.get(&format!("/api/v1/sweeps/{id}"));
+    assert_eq!(before["finished"], json!(true), "{before}");
+    let (code, text) = srv
+        .http(
+            "POST",
+            &format!("/api/v1/sweeps/{id}/cancel"),
+            Some(&srv.submit),
+            None,
+        )
+        .unwrap();
+    json_error(code, &text, 409);
+    assert_eq!(
+        srv.get(&format!("/api/v1/sweeps/{id}"))["state"],
+        before["state"]
+    );
+}
+
 fn base(velocity: f64) -> Value {
     json!({
         "bed": { "width": 0.026, "length": 0.026, "height": 0.022, "seed": 5 },
@@ -424,24 +543,83 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
         2,
         "one row from the fetched folder: {table}"
     );
+    // One primary k for a run wherever it is shown: the served fit (which the dashboard
+    // draws), `demsweep fit`, the sweep's K(μ) row of its μ (one seed: the mean is the run's
+    // k), the table of the fetched folder and the report's run table.
+    let k_run = served["fit"]["deep"]["k"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no primary slope: {served}"));
+    assert_eq!(refit["deep"]["k"].as_f64(), Some(k_run), "{refit}");
+    let mu = served["params"]["material.friction_pp"].as_f64().unwrap();
+    let served_table = srv.get(&format!("/api/v1/tables/k-mu?sweep={id}"));
+    assert_eq!(served_table["estimator"], "deep", "{served_table}");
+    let row = served_table["series"][0]["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["mu"].as_f64() == Some(mu))
+        .unwrap()
+        .clone();
+    assert_eq!(row["k"]["mean"].as_f64(), Some(k_run), "{row}");
+    let local_table: Value = serde_json::from_str(&cli(&[
+        "table",
+        "k-mu",
+        folder.to_str().unwrap(),
+        "--format",
+        "json",
+    ]))
+    .unwrap();
+    assert_eq!(
+        local_table["series"][0]["rows"][0]["k"]["mean"].as_f64(),
+        Some(k_run)
+    );
+    let report = srv.dir.join("report");
+    cli(&[
+        "report",
+        "--sweep",
+        &id.to_string(),
+        "--out",
+        report.to_str().unwrap(),
+    ]);
+    let html = std::fs::read_to_string(report.join("index.html")).unwrap();
+    let run_row = format!("<tr><td>{}</td>", served["id"]);
+    let line = html
+        .lines()
+        .find(|l| l.starts_with(&run_row))
+        .unwrap_or_else(|| panic!("no row for run {}", served["id"]));
+    assert!(line.contains(&format!("<td>{k_run:.3}</td>")), "{line}");
+    // the two-segment slope stays available under its own name
+    let two: Value = serde_json::from_str(&cli(&[
+        "table",
+        "k-mu",
+        "--sweep",
+        &id.to_string(),
+        "--format",
+        "json",
+        "--estimator",
+        "two-segment",
+    ]))
+    .unwrap();
+    assert_eq!(two["estimator"], "two-segment");
     // Parameter filters on the run list.
     let one = srv.get(&format!("/api/v1/runs?sweep={id}&material.friction_pp=0.6"));
     assert_eq!(one["total"], 1, "{one}");
     let workers = srv.get("/api/v1/workers");
     assert_eq!(workers["total"], 2, "{workers}");
 
-    // The same points again: answered from the cache, nothing to simulate.
+    // The same points again: answered from the cache, nothing to simulate. (An axis that
+    // repeats a value is refused: more runs of one point are seeds.)
     let (code, again) = srv.post(
         "/api/v1/sweeps",
         &srv.submit,
         &json!({ "name": "again", "base": base(0.05),
-                 "grid": { "material.friction_pp": [0.2, 0.4, 0.6, 0.8, 0.4] } }),
+                 "grid": { "material.friction_pp": [0.2, 0.4, 0.6, 0.8] } }),
     );
     assert_eq!(code, 201, "{again}");
-    assert_eq!(again["cached"], 5, "{again}");
+    assert_eq!(again["cached"], 4, "{again}");
     let id2 = again["id"].as_i64().unwrap();
     let v2 = srv.get(&format!("/api/v1/sweeps/{id2}"));
-    assert_eq!(n(&v2, "done"), 5, "{v2}");
+    assert_eq!(n(&v2, "done"), 4, "{v2}");
     let r2 = srv.runs(id2);
     assert_eq!(r2[0]["cached"], json!(true));
     assert_eq!(
@@ -451,7 +629,7 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
 
     let metrics = srv.http("GET", "/metrics", None, None).unwrap().1;
     assert!(
-        metrics.contains("demsweep_runs{state=\"done\"} 9"),
+        metrics.contains("demsweep_runs{state=\"done\"} 8"),
         "{metrics}"
     );
     assert!(
@@ -1471,19 +1649,20 @@ fn runs_beyond_the_servers_budget_are_refused_at_submit() {
 
 #[test]
 fn replicates_are_queued_only_where_the_interval_is_still_too_wide() {
-    // Two friction values on the tiny bed, seeds from 8, the target h0 within ±30% (95%).
-    // Seeds 8–10 give h0/R̃ = 0.917, 0.917, 0.917 at μ = 0.8 (met at min = 3) and 0.583,
-    // 0.805, 0.917 at μ = 0.2 (±55%): only μ = 0.2 gets more seeds, one at a time, and
-    // with seed 11 it meets the target. With `step = "planned"` the first three seeds' scatter
-    // asks for 5 at once (t(0.975, 4) · 0.170 / √5 ≤ 0.3 · 0.768), and seed 12 runs although
-    // 4 were enough. Real runs; the same spec gives the same numbers every time.
+    // Two friction values on the tiny bed, seeds from 8, the target h0 (the paper's
+    // definition) within ±80% (95%). Seeds 8–10 give h0/R̃ = 0.718, 0.500, 0.944 at μ = 0.8
+    // (±76%: met at min = 3) and 0.667, 0.167, 0.555 at μ = 0.5 (±141%): only μ = 0.5 gets
+    // more seeds, one at a time, and with seed 11 (0.611) it meets the target (±71%). With
+    // `step = "planned"` the first three seeds' scatter asks for 5 at once
+    // (t(0.975, 4) · 0.262 / √5 ≤ 0.8 · 0.463), and seed 12 runs although 4 were enough.
+    // Real runs; the same spec gives the same numbers every time.
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let srv = Server::start("replicates", &[]);
     let mut spec = base(0.05);
     spec["bed"]["seed"] = json!(8);
     let sweep = json!({ "name": "precise", "base": spec,
-                        "grid": { "material.friction_pp": [0.2, 0.8] },
-                        "replicates": { "target": "h0", "rel_ci": 0.3, "min": 3, "max": 5 } });
+                        "grid": { "material.friction_pp": [0.5, 0.8] },
+                        "replicates": { "target": "h0", "rel_ci": 0.8, "min": 3, "max": 5 } });
     let (code, v) = srv.post("/api/v1/sweeps", &srv.submit, &sweep);
     assert_eq!(
         (code, v["runs"].clone()),
@@ -1507,7 +1686,7 @@ fn replicates_are_queued_only_where_the_interval_is_still_too_wide() {
         "met at min: nothing more queued ({v})"
     );
     assert_eq!(
-        seeds(0.2),
+        seeds(0.5),
         vec![8, 9, 10, 11],
         "one more seed at a time, until met ({v})"
     );
@@ -1543,7 +1722,7 @@ fn replicates_are_queued_only_where_the_interval_is_still_too_wide() {
     let planned_runs = srv.runs(id3);
     let planned_seeds: Vec<(i64, bool)> = planned_runs
         .iter()
-        .filter(|r| r["params"]["material.friction_pp"] == json!(0.2))
+        .filter(|r| r["params"]["material.friction_pp"] == json!(0.5))
         .map(|r| {
             (
                 r["params"]["bed.seed"].as_i64().unwrap(),
@@ -2063,10 +2242,9 @@ fn a_seed_lost_to_expired_leases_is_replaced_by_the_next_seed() {
         expire();
     }
     assert_eq!(leased, vec![5, 5, 6, 6], "each seed leased twice, in order");
-    // this claim ends the second seed's last lease; nothing is queued at that moment
-    let (code, _) = claim("e");
-    assert_eq!(code, 204);
-    let v = srv.get(&format!("/api/v1/sweeps/{id}"));
+    // the server's reaper (or the next claim) ends the second seed's last lease, and the
+    // point is decided again without any worker asking
+    let v = srv.wait_sweep(id, 30, |v| n(v, "failed") == 2 && n(v, "queued") == 1);
     assert_eq!((n(&v, "failed"), n(&v, "queued")), (2, 1), "{v}");
     let (code, next) = claim("f");
     assert_eq!(code, 200, "{next}");

@@ -290,7 +290,20 @@ class Run:
 
     @property
     def k(self):
+        """The primary slope (fit version 2: least squares over the deep window)."""
+        if self.fit is None or self.fit_error is not None:
+            return None
+        return num((self.fit.get("deep") or {}).get("k"))
+
+    @property
+    def k_two_segment(self):
         return self.fit_value("slope")
+
+    def h0_log(self, key):
+        """A field of the paper-definition h0 (two lines in (x, lg F*), from first contact)."""
+        if self.fit is None or self.fit_error is not None:
+            return None
+        return num((self.fit.get("h0_log") or {}).get(key))
 
 
 def load_results(root):
@@ -461,11 +474,12 @@ def table_surfaces(pairs):
 
 
 def fit_cells(run, args):
-    """k, lg k, h0 (mm), h0/R, h0/d, R² (2nd), at bound, note."""
+    """k (primary), lg k, k (two-segment), h0/R paper definition, h0 (mm), h0/R, h0/d,
+    R² (2nd), at bound (the two-segment breakpoint's), note."""
     if run is None or run.fit is None:
-        return [DASH] * 7 + ["fit.json missing" if run is None or run.exists else "folder missing"]
+        return [DASH] * 9 + ["fit.json missing" if run is None or run.exists else "folder missing"]
     if run.fit_error is not None:
-        return [DASH] * 7 + [f"fit error: {run.fit_error}"]
+        return [DASH] * 9 + [f"fit error: {run.fit_error}"]
     h0 = run.fit_value("h0_m")
     h0r = run.fit_value("h0_over_r")
     note = []
@@ -477,9 +491,15 @@ def fit_cells(run, args):
     at_bound = run.fit.get("breakpoint_at_bound")
     if at_bound is True:
         note.append("breakpoint at search bound")
+    k = run.k
+    paper_h0 = run.h0_log("h0_over_r")
+    if (run.fit.get("h0_log") or {}).get("at_bound"):
+        paper_h0 = None
     return [
-        fmt(run.k),
-        fmt(run.fit_value("k_lg"), ".4f"),
+        fmt(k),
+        fmt(math.log10(k) if k is not None and k > 0 else None, ".4f"),
+        fmt(run.k_two_segment),
+        fmt(paper_h0, ".3f"),
         fmt_mm(h0, ".2f"),
         fmt(h0r, ".3f"),
         fmt(h0 / args.dmean if h0 is not None else None, ".2f"),
@@ -490,7 +510,8 @@ def fit_cells(run, args):
 
 
 def table_fits(pairs, args):
-    header = ["point", "code", "k", "lg k", "h0 (mm)", "h0/R", "h0/d", "R² 2nd", "at bound", "note"]
+    header = ["point", "code", "k (primary)", "lg k", "k (two-segment)", "h0/R (paper)",
+              "h0 (mm, two-segment)", "h0/R", "h0/d", "R² 2nd", "at bound", "note"]
     rows = []
     for point, d, l in pairs:
         for run in (d, l):

@@ -26,6 +26,7 @@
 
 use super::lateral::{fit_lateral, LateralFit};
 use super::normalise::Normalisation;
+use super::primary::{deep_window, fit_deep, fit_log_break, DeepSlope, Estimator, LogBreak};
 use super::segmented::{fit_quality, fit_two_segments, TwoSegmentFit, MIN_SAMPLES};
 use super::stats::{not_above, quantile_sorted, seed_from_values};
 use super::{lg, AnalysisError};
@@ -248,9 +249,122 @@ pub struct CurveFit {
     pub bootstrap_block: usize,
     /// Lateral power laws (paper Eqs. 6–7), same origin, whole curve (no window).
     pub lateral: LateralFit,
+    /// Version of the estimators that made this fit ([`FIT_VERSION`]); a stored fit of an
+    /// older version is refitted from its curve (0: before the primary slope existed).
+    #[serde(default)]
+    pub fit_version: u32,
+    /// The primary slope ([`super::primary`]): least squares over the deep window, in the
+    /// window `x_min`/`x_max` when given. `None` when it cannot be made (`deep_error` says why).
+    #[serde(default)]
+    pub deep: Option<DeepSlope>,
+    #[serde(default)]
+    pub deep_error: Option<String>,
+    /// h0 as the paper reads it: the break of two lines in (x, lg F*), from first contact.
+    #[serde(default)]
+    pub h0_log: Option<LogBreak>,
+    #[serde(default)]
+    pub h0_log_error: Option<String>,
+}
+
+/// A run's fit as stored and served: `fit.json`, or why the curve could not be fitted
+/// (`{"error": "<reason>"}`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum FitOutcome {
+    Fit(Box<CurveFit>),
+    Error {
+        /// Why the fit failed.
+        error: String,
+    },
+}
+
+impl FitOutcome {
+    /// The fit, when there is one.
+    pub fn fit(&self) -> Option<&CurveFit> {
+        match self {
+            FitOutcome::Fit(f) => Some(f),
+            FitOutcome::Error { .. } => None,
+        }
+    }
+
+    /// The fit, when there is one, by value.
+    pub fn into_fit(self) -> Option<CurveFit> {
+        match self {
+            FitOutcome::Fit(f) => Some(*f),
+            FitOutcome::Error { .. } => None,
+        }
+    }
+
+    /// Whether this outcome was made by today's estimators ([`FIT_VERSION`]); a failed fit
+    /// is current (a refit fails the same way).
+    pub fn is_current(&self) -> bool {
+        self.fit().is_none_or(|f| f.fit_version == FIT_VERSION)
+    }
+}
+
+impl From<Result<CurveFit, AnalysisError>> for FitOutcome {
+    fn from(r: Result<CurveFit, AnalysisError>) -> Self {
+        match r {
+            Ok(f) => FitOutcome::Fit(Box::new(f)),
+            Err(e) => FitOutcome::Error {
+                error: e.to_string(),
+            },
+        }
+    }
+}
+
+/// Version of the estimators in [`CurveFit`]: 2 added the primary slope and the paper's h0.
+pub const FIT_VERSION: u32 = 2;
+
+/// What one estimator says of one run: the values tables, replicate targets and refinement
+/// read.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EstimatedSlope {
+    /// k, material basis.
+    pub k: f64,
+    pub k_bulk: Option<f64>,
+    /// K = lg k (None when k ≤ 0).
+    pub k_lg: Option<f64>,
+    pub k_lg_bulk: Option<f64>,
+    /// h0/R̃ and h0/d of the estimator's h0 definition.
+    pub h0_over_r: f64,
+    pub h0_over_d: f64,
+    /// h0 sits on a bound of its search.
+    pub h0_at_bound: bool,
 }
 
 impl CurveFit {
+    /// The values `estimator` reads from this fit; `None` when it could not be made (the
+    /// primary slope of a too-short curve, or a stored fit older than the estimator). The
+    /// primary estimator takes h0 from the paper's definition (NaN when that fit could not
+    /// be made: tables skip non-finite values).
+    pub fn estimate(&self, estimator: Estimator) -> Option<EstimatedSlope> {
+        match estimator {
+            Estimator::TwoSegment => (self.model == FitModel::Linear).then_some(EstimatedSlope {
+                k: self.slope,
+                k_bulk: self.slope_bulk,
+                k_lg: self.k_lg,
+                k_lg_bulk: self.k_lg_bulk,
+                h0_over_r: self.h0_over_r,
+                h0_over_d: self.h0_over_d,
+                h0_at_bound: self.breakpoint_at_bound,
+            }),
+            Estimator::Deep => {
+                let d = self.deep?;
+                let h0 = self.h0_log;
+                Some(EstimatedSlope {
+                    k: d.k,
+                    k_bulk: d.k_bulk,
+                    k_lg: d.k_lg,
+                    k_lg_bulk: d.k_lg_bulk,
+                    h0_over_r: h0.map_or(f64::NAN, |b| b.h0_over_r),
+                    h0_over_d: h0.map_or(f64::NAN, |b| b.h0_over_d),
+                    h0_at_bound: h0.is_none_or(|b| b.at_bound),
+                })
+            }
+        }
+    }
+
     /// The fitted line at u (fit coordinates).
     pub fn predict(&self, u: f64) -> f64 {
         if u <= self.breakpoint {
@@ -395,10 +509,14 @@ pub fn fit_curve(
     let h0_m = h0_over_r * norm.radius_m;
 
     let (h0_samples, slope_samples, bootstrap_block) =
-        bootstrap(&pts, &two, options.bootstrap_resamples);
+        bootstrap_two_segments(&pts, &two, options.bootstrap_resamples);
     let bootstrap_n = slope_samples.len();
     let h0_over_r_ci = percentile_interval(h0_samples.into_iter().map(to_h0_over_r).collect());
     let slope_ci = percentile_interval(slope_samples);
+
+    let window = deep_window(curve, norm, options.x_min, options.x_max);
+    let deep = fit_deep(curve, norm, window, options.bootstrap_resamples);
+    let h0_log = fit_log_break(curve, norm, options.bootstrap_resamples);
 
     let phi = norm.solid_fraction;
     let slope = two.slope_second;
@@ -454,12 +572,17 @@ pub fn fit_curve(
         bootstrap_n,
         bootstrap_block,
         lateral: fit_lateral(curve, pts.origin_shift_m),
+        fit_version: FIT_VERSION,
+        deep_error: deep.as_ref().err().map(|e| e.to_string()),
+        deep: deep.ok(),
+        h0_log_error: h0_log.as_ref().err().map(|e| e.to_string()),
+        h0_log: h0_log.ok(),
     })
 }
 
 /// Moving-block residual bootstrap: breakpoints (u coordinate) and second slopes of the
 /// resamples that could be fitted, and the block length used.
-fn bootstrap(
+pub(crate) fn bootstrap_two_segments(
     pts: &FitPoints,
     fit: &TwoSegmentFit,
     resamples: usize,
@@ -525,7 +648,7 @@ pub fn block_length(residuals: &[f64]) -> usize {
 }
 
 /// 2.5% and 97.5% percentiles, when enough resamples succeeded.
-fn percentile_interval(mut values: Vec<f64>) -> Option<[f64; 2]> {
+pub(crate) fn percentile_interval(mut values: Vec<f64>) -> Option<[f64; 2]> {
     values.retain(|x| x.is_finite());
     if values.len() < MIN_BOOTSTRAP_SUCCESSES {
         return None;

@@ -5,6 +5,8 @@
 //! - [`segmented`]: the continuous two-segment least-squares line v = β0 + β1 u + β2 (u − c)₊.
 //! - [`fit`]: the curve fit of README "Fitting curves" (`linear`, `semilog`, `loglog`), with bootstrap
 //!   95% intervals for h0/R̃ and the slope; its output is the `fit.json` of a run.
+//! - [`primary`]: the answer's estimators: the primary slope k (least squares over the deep
+//!   window, no breakpoint) and h0 as the paper reads it (two lines in (x, lg F*)).
 //! - [`lateral`]: lg F = A lg h + C (paper Eqs. 6–7), h in mm, F in N.
 //! - [`table`]: grouping of many runs' fits, K(μ) tables and the paper's Eq. 10,
 //!   K = lg(a + b μ), fitted per branch; markdown / CSV / JSON renderers.
@@ -14,17 +16,23 @@
 pub mod fit;
 pub mod lateral;
 pub mod normalise;
+pub mod primary;
 pub mod refine;
 pub mod replicates;
 pub mod segmented;
 pub mod stats;
 pub mod table;
 
-pub use fit::{fit_curve, fit_points, CurveFit, FitModel, FitOptions, FitPoints, Origin};
+pub use fit::{
+    fit_curve, fit_points, CurveFit, EstimatedSlope, FitModel, FitOptions, FitOutcome, FitPoints,
+    Origin, FIT_VERSION,
+};
 pub use lateral::{fit_lateral, fit_power_law, LateralFit, PowerLaw};
 pub use normalise::{Normalisation, NormalisedSample};
+pub use primary::{DeepSlope, Estimator, LogBreak};
 pub use table::{
-    field_table, k_mu_table, Basis, Branch, Eq10Fit, FieldTable, KMuTable, RunSummary, Table,
+    field_table, field_table_by, k_mu_table, k_mu_table_by, Basis, Branch, Eq10Fit, FieldTable,
+    KMuTable, RunSummary, Table,
 };
 
 /// Why an analysis could not be made. The `Display` text is the `<reason>` of the

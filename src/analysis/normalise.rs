@@ -26,6 +26,10 @@ pub struct Normalisation {
     pub d_mean_m: f64,
     /// Bed solid fraction φ in (0, 1], when measured (run.json `solid_fraction`).
     pub solid_fraction: Option<f64>,
+    /// Intruder height L, m, when known: the deep window of the primary slope ends at
+    /// x = L/R̃ (else at the deepest sample).
+    #[serde(default)]
+    pub height_m: Option<f64>,
 }
 
 /// One sample in normalised coordinates.
@@ -75,18 +79,26 @@ impl Normalisation {
             density_kg_m3: positive("material.density", density_kg_m3)?,
             d_mean_m: positive("d_mean", d_mean_m)?,
             solid_fraction,
+            height_m: None,
         })
     }
 
     /// R̃, S, ρ and d from a validated spec; φ from the run's measurement if known.
     pub fn from_spec(spec: &RunSpec, solid_fraction: Option<f64>) -> Result<Self, AnalysisError> {
-        Self::new(
+        Ok(Self::new(
             spec.intruder.radius,
             spec.intruder.bottom_area(),
             spec.material.density,
             spec.bed.d_mean(),
             solid_fraction,
-        )
+        )?
+        .with_height(spec.intruder.height))
+    }
+
+    /// The same with the intruder height L, m (ignored unless finite and > 0).
+    pub fn with_height(mut self, height_m: f64) -> Self {
+        self.height_m = (height_m.is_finite() && height_m > 0.0).then_some(height_m);
+        self
     }
 
     /// ρ g S R̃, N: the force unit of F*.

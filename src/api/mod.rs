@@ -2,11 +2,11 @@
 //! the one place where errors become HTTP statuses ([`ApiError`]).
 
 mod openapi;
+pub mod refit;
+mod schedule;
 
 use crate::analysis::table::Table as _;
-use crate::analysis::{
-    field_table, fit_curve, k_mu_table, CurveFit, FitOptions, Normalisation, RunSummary,
-};
+use crate::analysis::{field_table_by, k_mu_table_by, CurveFit, RunSummary};
 use crate::curve::Curve;
 use crate::protocol::{
     default_limit, CheckpointQuery, ClaimRequest, CompleteReply, CompleteRequest, CurveView,
@@ -30,11 +30,11 @@ use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json, Router};
 use futures_util::StreamExt;
-use openapi::{InputErrors, LeaseErrors, ReadErrors};
+use openapi::{CancelErrors, CreateErrors, InputErrors, LeaseErrors, ReadErrors};
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::Histogram;
-use serde_json::{json, Value};
+use serde_json::Value;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -73,6 +73,24 @@ pub const SQLITE_MAX_BLOB: usize = 1_000_000_000;
 /// Refuses runs beyond the server's budget, naming the field, the estimate and the flag. A
 /// sweep that may add runs (`[replicates]`, `[refine]`) is held to its worst case, each
 /// further run taken at the first runs' mean size.
+/// Longest worker failure message stored and logged, bytes; a longer one is cut and says so.
+pub const MAX_FAIL_MESSAGE_BYTES: usize = 4096;
+
+/// A worker's failure message, cut to [`MAX_FAIL_MESSAGE_BYTES`] at a character boundary.
+fn bounded_message(text: &str) -> String {
+    if text.len() <= MAX_FAIL_MESSAGE_BYTES {
+        return text.to_string();
+    }
+    let mut end = MAX_FAIL_MESSAGE_BYTES;
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}… (cut from {} bytes)", &text[..end], text.len())
+}
+
+/// Bytes a run row takes in the store besides its parameters (ids, state, times, lease).
+const RUN_ROW_BYTES: usize = 256;
+
 fn check_budget(
     cfg: &ServerConfig,
     runs: &[crate::sweep::SweepRun],
@@ -85,7 +103,9 @@ fn check_budget(
         .iter()
         .map(|r| {
             let spec = r.spec.canonical_json();
-            let row = 256;
+            // the row, with its grid point's parameters as they are stored
+            let params = serde_json::to_string(&r.params).map_or(0, |p| p.len());
+            let row = RUN_ROW_BYTES + params;
             if seen.insert(crate::spec::sha256_hex(spec.as_bytes())) {
                 spec.len() + row
             } else {
@@ -194,6 +214,10 @@ pub enum ApiError {
     #[error("{0}")]
     NotFound(String),
     #[error("{0}")]
+    MethodNotAllowed(String),
+    #[error("{0}")]
+    UnsupportedMediaType(String),
+    #[error("{0}")]
     Conflict(String),
     #[error("{0}")]
     Internal(String),
@@ -203,7 +227,9 @@ impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
         match e {
             StoreError::NotFound { .. } => ApiError::NotFound(e.to_string()),
-            StoreError::LeaseNotCurrent => ApiError::Conflict(e.to_string()),
+            StoreError::LeaseNotCurrent | StoreError::Finished { .. } => {
+                ApiError::Conflict(e.to_string())
+            }
             other => ApiError::Internal(other.to_string()),
         }
     }
@@ -218,6 +244,8 @@ impl IntoResponse for ApiError {
             ApiError::Malformed { .. } => StatusCode::BAD_REQUEST,
             ApiError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
+            ApiError::MethodNotAllowed(_) => StatusCode::METHOD_NOT_ALLOWED,
+            ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         };
@@ -334,8 +362,10 @@ pub struct AppState {
     cfg: Arc<ServerConfig>,
     metrics: Arc<Metrics>,
     /// Held while the server decides what a sweep runs next (replicates, refinement), so
-    /// that two completions at once do not both queue the same seeds or values.
+    /// that two decisions at once do not both queue the same seeds or values.
     decide: Arc<tokio::sync::Mutex<()>>,
+    /// Wakes the scheduler ([`schedule::run`]) when decisions were written.
+    wake: Arc<tokio::sync::Notify>,
 }
 
 /// The server's errors outside requests.
@@ -351,6 +381,14 @@ pub enum ServeError {
 /// finish, then the pool closes).
 pub async fn serve(cfg: ServerConfig) -> Result<(), ServeError> {
     let store = Store::open(&cfg.db).await?;
+    let refitted = refit::refit_stale(&store).await?;
+    if refitted > 0 {
+        tracing::info!(
+            results = refitted,
+            fit_version = crate::analysis::FIT_VERSION,
+            "stored fits of older estimators refitted from their curves"
+        );
+    }
     let listener = tokio::net::TcpListener::bind(cfg.listen).await?;
     let addr = listener.local_addr()?;
     tracing::info!(%addr, db = %cfg.db.display(), "demsweep server listening");
@@ -364,18 +402,52 @@ pub async fn serve(cfg: ServerConfig) -> Result<(), ServeError> {
              (keep one running, or cancel and resubmit their sweeps to run them with this one)"
         );
     }
-    let (app, _) = router(AppState {
+    let graced = store.grace_leases(cfg.lease_ms).await?;
+    if graced > 0 {
+        tracing::info!(
+            leases = graced,
+            "live leases given one lease duration from start"
+        );
+    }
+    let state = AppState {
         store: store.clone(),
         cfg: Arc::new(cfg),
         metrics: Arc::new(Metrics::new()),
         decide: Arc::default(),
-    });
+        wake: Arc::default(),
+    };
+    let reaper = tokio::spawn(reap_on_time(state.clone()));
+    // the decisions left by an earlier run of the server are taken first
+    let scheduler = tokio::spawn(schedule::run(state.clone()));
+    let (app, _) = router(state);
     axum::serve(listener, app)
         .with_graceful_shutdown(shutdown_signal())
         .await?;
+    reaper.abort();
+    scheduler.abort();
     store.close().await;
     tracing::info!("server stopped");
     Ok(())
+}
+
+/// How often the server ends expired leases on its own (a claim ends them too).
+const REAP_INTERVAL: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Ends expired leases on time, not only when the next worker claims: a cancelled sweep
+/// whose last worker died finishes, and a point whose seed failed for good is decided.
+async fn reap_on_time(st: AppState) {
+    let mut tick = tokio::time::interval(REAP_INTERVAL);
+    loop {
+        tick.tick().await;
+        match st.store.reap(st.cfg.max_attempts).await {
+            Ok(ended) => {
+                if !ended.is_empty() {
+                    schedule::wake(&st);
+                }
+            }
+            Err(e) => tracing::warn!(error = %e, "could not end expired leases"),
+        }
+    }
 }
 
 /// Resolves on SIGINT or SIGTERM.
@@ -444,6 +516,15 @@ pub fn router(st: AppState) -> (Router, utoipa::openapi::OpenApi) {
     let (routes, doc) = api_routes().split_for_parts();
     let served = Arc::new(doc.clone());
     let app = routes
+        // unknown routes and methods answer with the same JSON error as every other status
+        .fallback(|uri: axum::http::Uri| async move {
+            ApiError::NotFound(format!("no route {}", uri.path()))
+        })
+        .method_not_allowed_fallback(
+            |method: axum::http::Method, uri: axum::http::Uri| async move {
+                ApiError::MethodNotAllowed(format!("{method} is not allowed on {}", uri.path()))
+            },
+        )
         // Bodies are read with explicit limits below; no extractor-level default.
         .layer(axum::extract::DefaultBodyLimit::disable())
         .layer(Extension(served))
@@ -708,7 +789,7 @@ fn sweep_view(
         },
         progress,
         eta_s,
-        finished: open == 0,
+        finished: open == 0 && counts.pending == 0,
         refined,
     })
 }
@@ -731,12 +812,14 @@ async fn refined_views(st: &AppState, ids: &[i64]) -> ApiResult<Vec<Vec<RefinedV
 /// the solver's rules and the server's budget before anything is stored.
 #[utoipa::path(post, path = "/sweeps", tag = "submit", security(("bearer" = [])),
     request_body = SweepSpecBody,
-    responses((status = 201, description = "Created; runs with a cached result are done at once", body = SweepCreated), InputErrors))]
+    responses((status = 201, description = "Created; runs with a cached result are done at once", body = SweepCreated), CreateErrors))]
 #[tracing::instrument(skip_all)]
 async fn create_sweep(
     State(st): State<AppState>,
+    headers: HeaderMap,
     body: Body,
 ) -> ApiResult<(StatusCode, Json<SweepCreated>)> {
+    require_json(&headers)?;
     let bytes = read_body(body, st.cfg.max_body_bytes).await?;
     let text = std::str::from_utf8(&bytes).map_err(|_| bad("body", "must be UTF-8 JSON"))?;
     let spec = SweepSpec::from_json(text)?;
@@ -748,21 +831,18 @@ async fn create_sweep(
         .map_err(|e| ApiError::Internal(e.to_string()))??;
     check_budget(&st.cfg, &runs, &spec)?;
     let (id, cached) = st.store.create_sweep(&spec, &runs).await?;
+    // results loaded without their specs (a study's results.sql) are refitted once their
+    // specs arrive, before any table or decision reads them
+    if cached > 0 {
+        refit::refit_stale(&st.store)
+            .await
+            .map_err(|e| ApiError::Internal(e.to_string()))?;
+    }
     tracing::info!(sweep = id, runs = runs.len(), cached, "sweep created");
     if cached > 0 {
-        // points whose first seeds all came from the cache are decided now, and a sweep
-        // answered whole is refined now: no completion will come to decide them
-        let _deciding = st.decide.lock().await;
-        if spec.replicates.is_some() {
-            for point in 0..spec.run_count() {
-                if let Err(e) = replicate_point(&st, id, &spec, point).await {
-                    tracing::warn!(sweep = id, point, error = %e, "replicates: could not decide");
-                }
-            }
-        }
-        if let Err(e) = refine(&st, id, &spec).await {
-            tracing::warn!(sweep = id, error = %e, "refine: could not decide");
-        }
+        // points whose first seeds all came from the cache, and a sweep answered whole, are
+        // decided by the scheduler (the store wrote their decisions with the runs)
+        schedule::wake(&st);
     }
     Ok((
         StatusCode::CREATED,
@@ -820,7 +900,7 @@ async fn get_sweep(
 /// when their lease ends. A body, if sent, is read and ignored.
 #[utoipa::path(post, path = "/sweeps/{id}/cancel", tag = "submit", security(("bearer" = [])),
     params(("id" = i64, Path, description = "Sweep id")),
-    responses((status = 200, description = "Cancelled", body = SweepCancelled), InputErrors))]
+    responses((status = 200, description = "Cancelled", body = SweepCancelled), CancelErrors))]
 #[tracing::instrument(skip(st, body))]
 async fn cancel_sweep(
     State(st): State<AppState>,
@@ -1038,6 +1118,38 @@ async fn get_curve(
 
 // ------------------------------------------------------------------------ tables
 
+/// A stored fit: `None` for a run without a result or whose curve could not be fitted (the
+/// tables count it); a text that is no fit at all is a corrupt store, never dropped.
+fn stored_fit(text: Option<&str>) -> ApiResult<Option<CurveFit>> {
+    let outcome = text
+        .map(serde_json::from_str::<FitOutcome>)
+        .transpose()
+        .map_err(StoreError::from)?;
+    Ok(outcome.and_then(FitOutcome::into_fit))
+}
+
+/// A body must say it is JSON when it says what it is (no `Content-Type` is taken as JSON,
+/// as curl sends none by default).
+fn require_json(headers: &HeaderMap) -> ApiResult<()> {
+    match headers.get(header::CONTENT_TYPE) {
+        None => Ok(()),
+        Some(v) => {
+            let ok = v
+                .to_str()
+                .ok()
+                .and_then(|t| t.split(';').next())
+                .is_some_and(|t| t.trim().eq_ignore_ascii_case("application/json"));
+            if ok {
+                Ok(())
+            } else {
+                Err(ApiError::UnsupportedMediaType(format!(
+                    "Content-Type {v:?}: the body must be application/json"
+                )))
+            }
+        }
+    }
+}
+
 /// The sweep's done runs as the tables see them.
 async fn summaries(st: &AppState, sweep: i64) -> ApiResult<Vec<RunSummary>> {
     st.store.get_sweep(sweep).await?;
@@ -1046,10 +1158,7 @@ async fn summaries(st: &AppState, sweep: i64) -> ApiResult<Vec<RunSummary>> {
     for r in rows {
         let spec =
             RunSpec::from_json(&r.spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
-        let fit: Option<CurveFit> = r
-            .fit_json
-            .as_deref()
-            .and_then(|t| serde_json::from_str(t).ok());
+        let fit = stored_fit(r.fit_json.as_deref())?;
         out.push(RunSummary::from_spec(&spec, fit).map_err(|e| ApiError::Internal(e.to_string()))?);
     }
     Ok(out)
@@ -1099,7 +1208,7 @@ async fn table_k_mu(
 ) -> ApiResult<Response> {
     let format = table_format(q.format, &headers);
     let runs = summaries(&st, q.sweep).await?;
-    let mut table = k_mu_table(&runs);
+    let mut table = k_mu_table_by(&runs, q.estimator.unwrap_or_default());
     if let Some(r) = replicates_of(&st, q.sweep).await? {
         table.mark_targets(|g| r.target.summary(g), &r.rule());
     }
@@ -1118,7 +1227,22 @@ async fn table_field(
 ) -> ApiResult<Response> {
     let format = table_format(q.format, &headers);
     let runs = summaries(&st, q.sweep).await?;
-    let mut table = field_table(&runs, &q.field);
+    // a field no run has, nor the run spec's defaults, is a typo: refused, not an empty table
+    let known: std::collections::BTreeSet<String> = crate::dotted::flatten(
+        &RawRunSpec::default()
+            .to_full_value()
+            .map_err(StoreError::from)?,
+    )
+    .into_keys()
+    .chain(runs.iter().flat_map(|r| r.params.keys().cloned()))
+    .collect();
+    if let Some(part) = q.field.split('+').find(|p| !known.contains(*p)) {
+        return Err(bad(
+            "field",
+            format!("`{part}` is not a run-spec field (tables are of dotted fields such as intruder.radius)"),
+        ));
+    }
+    let mut table = field_table_by(&runs, &q.field, q.estimator.unwrap_or_default());
     if let Some(r) = replicates_of(&st, q.sweep).await? {
         table.mark_targets(|g| r.target.summary(g), &r.rule());
     }
@@ -1214,11 +1338,13 @@ async fn claim(State(st): State<AppState>, body: Body) -> ApiResult<Response> {
         )
         .await?;
     st.metrics.claim_seconds.observe(t0.elapsed().as_secs_f64());
-    for run_id in claimed.failed_for_good {
-        // a seed whose lease expired for the last time: its point, or its sweep's
-        // refinement, may need another run
-        tracing::warn!(run = run_id, "run failed for good: its lease expired");
-        after_run_ended(&st, run_id).await;
+    for run_id in &claimed.failed_for_good {
+        // a seed whose lease expired for the last time (or answered from its twin): its
+        // point, or its sweep's refinement, may need another run
+        tracing::warn!(run = run_id, "run ended by its expired lease");
+    }
+    if !claimed.failed_for_good.is_empty() {
+        schedule::wake(&st);
     }
     let Some(c) = claimed.claim else {
         return Ok(StatusCode::NO_CONTENT.into_response());
@@ -1425,207 +1551,29 @@ async fn complete(
     }
     let phi = b.record.metrics.solid_fraction;
     // The fit (with bootstrap intervals) is CPU work: keep it off the async threads.
-    let fit = tokio::task::spawn_blocking(move || {
-        let fit = Normalisation::from_spec(&spec, Some(phi))
-            .and_then(|norm| fit_curve(&curve, &norm, &FitOptions::default()));
-        match fit {
-            Ok(f) => serde_json::to_string(&f)
-                .unwrap_or_else(|e| json!({ "error": e.to_string() }).to_string()),
-            Err(e) => e.to_json().to_string(),
-        }
-    })
-    .await
-    .map_err(|e| ApiError::Internal(e.to_string()))?;
+    let fit = tokio::task::spawn_blocking(move || refit::fit_run(&spec, &curve, phi))
+        .await
+        .map_err(|e| ApiError::Internal(e.to_string()))?;
+    let fit = serde_json::to_string(&fit).map_err(StoreError::from)?;
     let metrics = serde_json::to_string(&b.record).map_err(StoreError::from)?;
-    let result_id = st
+    let (result_id, twins) = st
         .store
         .complete(&lease, &metrics, &fit, &b.curve_csv)
         .await?;
-    tracing::info!(run = run_id, result = result_id, "run done");
-    after_run_ended(&st, run_id).await;
+    tracing::info!(
+        run = run_id,
+        result = result_id,
+        twins = twins.len(),
+        "run done"
+    );
+    // the run's point, and every point whose queued twin the result answered, are decided
+    // by the scheduler (the store wrote their decisions with the result)
+    schedule::wake(&st);
     Ok(Json(CompleteReply {
         run_id,
         result_id,
         state: RunState::Done,
     }))
-}
-
-/// After a run of a sweep ended (done, or failed for good): with `[replicates]`, decides for
-/// its point (the analysis' `replicates::decide`) and queues the further seeds it asks for;
-/// with `[refine]`, once no run of the sweep is open, adds values to its axis. Seeds and
-/// values answered from the cache end at once, so both decide again until something is
-/// queued or nothing more is asked. The run's end stands whatever happens here: errors are
-/// logged.
-///
-/// The decision runs as a task of its own, awaited here: a client that drops its request
-/// (a worker's completion, say) cannot cut it short between two of its writes.
-async fn after_run_ended(st: &AppState, run_id: i64) {
-    let st = st.clone();
-    let task = tokio::spawn(async move {
-        let _deciding = st.decide.lock().await;
-        if let Err(e) = decide_after(&st, run_id).await {
-            tracing::warn!(run = run_id, error = %e, "replicates/refine: could not decide");
-        }
-    });
-    if let Err(e) = task.await {
-        tracing::warn!(run = run_id, error = %e, "replicates/refine: the decision panicked");
-    }
-}
-
-async fn decide_after(st: &AppState, run_id: i64) -> ApiResult<()> {
-    let run = st.store.get_run(run_id).await?;
-    let row = st.store.get_sweep(run.sweep_id).await?;
-    if row.state != "active" {
-        return Ok(());
-    }
-    let sweep = crate::sweep::SweepSpec::from_json(&row.spec_json)
-        .map_err(|e| ApiError::Internal(e.to_string()))?;
-    if sweep.replicates.is_some() {
-        let point = sweep.point_of(run.idx as usize);
-        replicate_point(st, run.sweep_id, &sweep, point).await?;
-    }
-    refine(st, run.sweep_id, &sweep).await
-}
-
-/// The values a `[refine]` has added so far to sweep `sweep_id`'s axis.
-async fn added_values(st: &AppState, sweep_id: i64) -> ApiResult<Vec<f64>> {
-    Ok(st
-        .store
-        .refined_values(sweep_id)
-        .await?
-        .into_iter()
-        .map(|(v, _)| v)
-        .collect())
-}
-
-/// Decides point `point` of sweep `sweep_id` and queues the seeds it asks for (see
-/// [`after_run_ended`]).
-async fn replicate_point(
-    st: &AppState,
-    sweep_id: i64,
-    sweep: &crate::sweep::SweepSpec,
-    point: usize,
-) -> ApiResult<()> {
-    use crate::analysis::replicates::{decide, Decision};
-    let Some(rep) = sweep.replicates else {
-        return Ok(());
-    };
-    let added = added_values(st, sweep_id).await?;
-    let (lo, hi) = ((point * rep.max) as i64, ((point + 1) * rep.max) as i64);
-    loop {
-        let runs = st.store.runs_in_range(sweep_id, lo, hi).await?;
-        let open = runs
-            .iter()
-            .filter(|(_, s, _)| matches!(s, RunState::Queued | RunState::Leased))
-            .count();
-        let values = runs.iter().filter_map(|(_, s, fit)| {
-            let fit: crate::analysis::fit::CurveFit =
-                serde_json::from_str(fit.as_deref().filter(|_| *s == RunState::Done)?).ok()?;
-            rep.target.of(&fit)
-        });
-        let done = crate::analysis::stats::Summary::of(values);
-        let next = runs.iter().map(|r| r.0 - lo + 1).max().unwrap_or(0) as usize;
-        match decide(&done, open, next, &rep.rule()) {
-            Decision::More(k) => {
-                let more = (next..next + k)
-                    .map(|i| sweep.replicate(point, i, &added))
-                    .collect::<Result<Vec<_>, _>>()
-                    .map_err(ApiError::Invalid)?;
-                let cached = st.store.add_runs(sweep_id, &more, sweep.recompute).await?;
-                tracing::info!(
-                    sweep = sweep_id,
-                    point,
-                    seeds = more.len(),
-                    cached,
-                    n = done.count,
-                    "replicates: target not met, more seeds queued"
-                );
-                if cached < more.len() {
-                    return Ok(());
-                }
-            }
-            d => {
-                tracing::info!(sweep = sweep_id, point, n = done.count, decision = ?d, "replicates");
-                return Ok(());
-            }
-        }
-    }
-}
-
-/// With `[refine]` and no run of the sweep open: the analysis' `refine::candidates` on the
-/// finished runs, grouped into lines along the axis (every other parameter but the seed
-/// fixed); the values it returns are stored with their runs (with `[replicates]`, their first
-/// `min` seeds). Values whose runs all come from the cache are decided again at once.
-async fn refine(st: &AppState, sweep_id: i64, sweep: &crate::sweep::SweepSpec) -> ApiResult<()> {
-    use crate::analysis::refine::{candidates, Line};
-    let Some(rule) = &sweep.refine else {
-        return Ok(());
-    };
-    let grid_values = sweep.refine_values();
-    loop {
-        let counts = st.store.sweep_counts(sweep_id).await?;
-        if counts.queued + counts.leased > 0 {
-            return Ok(());
-        }
-        let added = added_values(st, sweep_id).await?;
-        let have = grid_values.len() + added.len();
-        if have >= rule.max_points {
-            return Ok(());
-        }
-        // the lines: runs by their parameters but the axis and the seed
-        let mut lines: BTreeMap<String, Line> = BTreeMap::new();
-        for r in st.store.list_runs(sweep_id, Some("done")).await? {
-            let mut params: BTreeMap<String, Value> =
-                serde_json::from_str(&r.params_json).map_err(StoreError::from)?;
-            let Some(x) = params.remove(&rule.axis).and_then(|v| v.as_f64()) else {
-                continue;
-            };
-            params.remove(crate::analysis::table::SEED_FIELD);
-            let fit: Option<CurveFit> = r
-                .fit_json
-                .as_deref()
-                .and_then(|t| serde_json::from_str(t).ok());
-            if let Some(fit) = fit {
-                let key = serde_json::to_string(&params).map_err(StoreError::from)?;
-                lines.entry(key).or_default().push((x, fit.slope));
-            }
-        }
-        let lines: Vec<Line> = lines.into_values().collect();
-        let values: Vec<f64> = grid_values.iter().chain(&added).copied().collect();
-        // a break and a bend per line at most, every line its turn
-        let room = (rule.max_points - have).min(2 * lines.len().max(1));
-        let new = candidates(&values, &lines, room);
-        if new.is_empty() {
-            tracing::info!(
-                sweep = sweep_id,
-                values = have,
-                "refine: nothing more to add"
-            );
-            return Ok(());
-        }
-        let all: Vec<f64> = added
-            .iter()
-            .copied()
-            .chain(new.iter().map(|c| c.value))
-            .collect();
-        let mut runs = Vec::new();
-        for point in sweep.added_points(added.len(), &all) {
-            runs.extend(sweep.first_runs(point, &all).map_err(ApiError::Invalid)?);
-        }
-        let stored: Vec<(f64, crate::analysis::refine::Reason)> =
-            new.iter().map(|c| (c.value, c.reason)).collect();
-        let cached = st
-            .store
-            .add_refined(sweep_id, added.len(), &stored, &runs, sweep.recompute)
-            .await?;
-        tracing::info!(sweep = sweep_id, added = ?stored, runs = runs.len(), cached, "refine: values added");
-        // a new point whose first seeds all came from the cache has no completion to come:
-        // decide it now (one with seeds still open waits for them); then the loop's top
-        // returns while anything is open, or refines again
-        for point in sweep.added_points(added.len(), &all) {
-            replicate_point(st, sweep_id, sweep, point).await?;
-        }
-    }
 }
 
 /// Report a failed attempt: the run is queued again, or failed after `--max-attempts`.
@@ -1639,12 +1587,14 @@ async fn fail(
     body: Body,
 ) -> ApiResult<Json<RunStateReply>> {
     let b: FailRequest = read_json(body, st.cfg.max_body_bytes).await?;
-    let run_id = st.store.lease_run(&lease).await?.0;
-    let state = st.store.fail(&lease, &b.error, st.cfg.max_attempts).await?;
-    tracing::warn!(error = %b.error, %state, "run attempt failed");
-    if state == RunState::Failed {
-        // a seed failed for good: its point may need another
-        after_run_ended(&st, run_id).await;
+    let error = bounded_message(&b.error);
+    let state = st.store.fail(&lease, &error, st.cfg.max_attempts).await?;
+    // Debug form: a worker's newlines cannot pose as log lines of the server
+    tracing::warn!(error = ?error, %state, "run attempt failed");
+    if matches!(state, RunState::Failed | RunState::Done) {
+        // a seed failed for good (its point may need another), or its twin's result
+        // answered it: the store wrote the decision
+        schedule::wake(&st);
     }
     Ok(Json(RunStateReply { state }))
 }
@@ -1662,5 +1612,9 @@ async fn release(
 ) -> ApiResult<Json<RunStateReply>> {
     read_body(body, st.cfg.max_body_bytes).await?;
     let state = st.store.release(&lease).await?;
+    if state == RunState::Done {
+        // its twin's result answered it: the store wrote the decision
+        schedule::wake(&st);
+    }
     Ok(Json(RunStateReply { state }))
 }

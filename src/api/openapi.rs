@@ -92,16 +92,41 @@ impl IntoResponses for InputErrors {
     }
 }
 
-/// The errors of a lease route: those of a body, and 409 for a lease that is not current.
-pub struct LeaseErrors;
+/// A route's error set: those of a body ([`InputErrors`]) and one more status of its own.
+macro_rules! input_errors_and {
+    ($(#[$doc:meta])* $name:ident, $code:expr, $what:expr) => {
+        $(#[$doc])*
+        pub struct $name;
 
-impl IntoResponses for LeaseErrors {
-    fn responses() -> BTreeMap<String, RefOr<Response>> {
-        let mut r = InputErrors::responses();
-        r.extend(errors(&[(
-            409,
-            "The lease is not the run's current one (it expired and was taken over, or ended)",
-        )]));
-        r
-    }
+        impl IntoResponses for $name {
+            fn responses() -> BTreeMap<String, RefOr<Response>> {
+                let mut r = InputErrors::responses();
+                r.extend(errors(&[($code, $what)]));
+                r
+            }
+        }
+    };
 }
+
+input_errors_and!(
+    /// The errors of creating a sweep: those of a body, and 415 for a body that says it is
+    /// not JSON.
+    CreateErrors,
+    415,
+    "The body's Content-Type is not application/json"
+);
+
+input_errors_and!(
+    /// The errors of cancelling a sweep: those of a body, and 409 for a sweep that has
+    /// finished.
+    CancelErrors,
+    409,
+    "The sweep has finished (every run ended): there is nothing to cancel"
+);
+
+input_errors_and!(
+    /// The errors of a lease route: those of a body, and 409 for a lease that is not current.
+    LeaseErrors,
+    409,
+    "The lease is not the run's current one (it expired and was taken over, or ended)"
+);

@@ -5,8 +5,8 @@ use super::{client, read_spec, runtime, RemoteArgs};
 use anyhow::{bail, Context, Result};
 use demsweep::analysis::table::Table as _;
 use demsweep::analysis::{
-    field_table, fit_curve, k_mu_table, Basis, FitModel, FitOptions, Normalisation, Origin,
-    RunSummary,
+    field_table_by, fit_curve, k_mu_table_by, Basis, Estimator, FitModel, FitOptions,
+    Normalisation, Origin, RunSummary,
 };
 use demsweep::curve::Curve;
 use demsweep::report::plots::{CurveFitFigure, FieldFigure, Figure, KMuFigure, LateralFigure};
@@ -17,7 +17,8 @@ use std::process::ExitCode;
 
 #[derive(clap::Args)]
 pub struct FitArgs {
-    /// The curve (curve.csv of a run).
+    /// The curve: a run's curve.csv, or any CSV with columns `depth_m` (m) and `f_bottom_n`
+    /// (N), the other force columns optional, in any order.
     pub curve: PathBuf,
     /// The run's spec (TOML or the run folder's spec.json).
     #[arg(long)]
@@ -28,10 +29,11 @@ pub struct FitArgs {
     /// Where h = 0 is.
     #[arg(long, value_enum, default_value_t = OriginArg::Surface)]
     pub origin: OriginArg,
-    /// Fit only samples with x = h/R̃ at least this.
+    /// Fit only samples with x = h/R̃ at least this (the two-segment line and the primary
+    /// slope's deep window, whose default start is max(0.15, d/R̃)).
     #[arg(long)]
     pub x_min: Option<f64>,
-    /// Fit only samples with x = h/R̃ at most this.
+    /// Fit only samples with x = h/R̃ at most this (default end of the deep window: L/R̃).
     #[arg(long)]
     pub x_max: Option<f64>,
     /// The bed's solid fraction φ for the bulk basis (default: run.json beside the curve).
@@ -57,7 +59,7 @@ pub fn exec_fit(a: FitArgs) -> Result<ExitCode> {
         println!("{}", serde_json::json!({ "error": reason }));
         Ok(ExitCode::from(NO_FIT))
     };
-    let curve = match Curve::from_csv(&text) {
+    let curve = match Curve::from_csv_columns(&text) {
         Ok(c) => c,
         Err(e) => return fail(format!("{}: {e}", a.curve.display())),
     };
@@ -114,16 +116,18 @@ pub fn exec_table(command: TableCommand) -> Result<()> {
             sweep: Some(id),
             format,
             remote,
+            estimator,
             ..
-        } => k_mu_of_sweep(id, format, &remote),
+        } => k_mu_of_sweep(id, format, estimator.into(), &remote),
         TableCommand::KMu {
             dirs,
             format,
             plot,
             target,
+            estimator,
             ..
         } => {
-            let mut t = k_mu_table(&run_summaries(&dirs)?);
+            let mut t = k_mu_table_by(&run_summaries(&dirs)?, estimator.into());
             if let Some((measure, rule)) = target.rule()? {
                 t.mark_targets(|g| measure.summary(g), &rule);
             }
@@ -148,18 +152,20 @@ pub fn exec_table(command: TableCommand) -> Result<()> {
             x_label,
             remote,
             target,
+            estimator,
         } => {
+            let estimator: Estimator = estimator.into();
             let mut t: demsweep::analysis::FieldTable = match sweep {
                 Some(id) => {
                     let c = client(&remote)?;
                     let path = format!(
-                        "/api/v1/tables/field?sweep={id}&field={}&format=json",
+                        "/api/v1/tables/field?sweep={id}&field={}&format=json&estimator={estimator}",
                         demsweep::client::query_value(&field)
                     );
                     let text = runtime()?.block_on(c.get_text(&path, "application/json"))?;
                     serde_json::from_str(&text).context("the server's field table")?
                 }
-                None => field_table(&run_summaries(&dirs)?, &field),
+                None => field_table_by(&run_summaries(&dirs)?, &field, estimator),
             };
             if let Some((measure, rule)) = target.rule()? {
                 t.mark_targets(|g| measure.summary(g), &rule);
@@ -193,6 +199,10 @@ pub enum TableCommand {
         /// Also draw K against μ with Eq. 10, bulk basis (.svg or .png; run folders only).
         #[arg(long, conflicts_with = "sweep")]
         plot: Option<PathBuf>,
+        /// Which slope and h0 the rows read: the primary slope (least squares over the deep
+        /// window, h0 from lg F*) or the two-segment line's.
+        #[arg(long, value_enum, default_value_t = EstimatorArg::Deep)]
+        estimator: EstimatorArg,
         #[command(flatten)]
         remote: RemoteArgs,
         #[command(flatten)]
@@ -219,6 +229,10 @@ pub enum TableCommand {
         /// The plot's x-axis label (default: the field).
         #[arg(long)]
         x_label: Option<String>,
+        /// Which slope and h0 the rows read: the primary slope (least squares over the deep
+        /// window, h0 from lg F*) or the two-segment line's.
+        #[arg(long, value_enum, default_value_t = EstimatorArg::Deep)]
+        estimator: EstimatorArg,
         #[command(flatten)]
         remote: RemoteArgs,
         #[command(flatten)]
@@ -240,6 +254,24 @@ pub struct TargetArgs {
     /// Fewest seeds with which a row counts as met (at least 2).
     #[arg(long, default_value_t = 3, requires = "target")]
     min_seeds: usize,
+}
+
+/// `--estimator`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum EstimatorArg {
+    /// The primary slope: least squares of F* over the deep window; h0 from lg F*.
+    Deep,
+    /// The two-segment line's second slope and breakpoint.
+    TwoSegment,
+}
+
+impl From<EstimatorArg> for Estimator {
+    fn from(e: EstimatorArg) -> Self {
+        match e {
+            EstimatorArg::Deep => Estimator::Deep,
+            EstimatorArg::TwoSegment => Estimator::TwoSegment,
+        }
+    }
 }
 
 /// The measures of `--target`.
@@ -287,9 +319,19 @@ impl TargetArgs {
     }
 }
 
-fn k_mu_of_sweep(sweep: i64, format: Format, remote: &RemoteArgs) -> Result<()> {
+fn k_mu_of_sweep(
+    sweep: i64,
+    format: Format,
+    estimator: Estimator,
+    remote: &RemoteArgs,
+) -> Result<()> {
     let c = client(remote)?;
-    let table = runtime()?.block_on(demsweep::client::k_mu_table(&c, sweep, format.name()))?;
+    let table = runtime()?.block_on(demsweep::client::k_mu_table(
+        &c,
+        sweep,
+        format.name(),
+        estimator,
+    ))?;
     print_text(&table);
     Ok(())
 }

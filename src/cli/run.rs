@@ -2,6 +2,7 @@
 
 use super::{bar, read_spec, settled_bed, with_threads, CacheArgs};
 use anyhow::{bail, Context, Result};
+use demsweep::analysis::FitOutcome;
 use demsweep::dem::bed::grain_count;
 use demsweep::dem::bench::time_steps;
 use demsweep::dem::solver_version;
@@ -171,9 +172,16 @@ fn run_on(a: &RunArgs, threads: usize) -> Result<()> {
         );
     }
     let last = outcome.curve.samples.last().copied().unwrap_or_default();
-    let fit_text = match (fit["h0_over_r"].as_f64(), fit["k_lg"].as_f64()) {
-        (Some(h0), Some(k)) => format!("h0/R {h0:.3}, K {k:.3}"),
-        _ => format!("no fit ({})", fit["error"].as_str().unwrap_or("?")),
+    let fit_text = match &fit {
+        FitOutcome::Fit(f) => match (f.deep.and_then(|d| d.k_lg), f.h0_log) {
+            (Some(k), Some(h0)) => format!("k-deep K {k:.3}, h0/R {:.3}", h0.h0_over_r),
+            (Some(k), None) => format!("k-deep K {k:.3}"),
+            (None, _) => format!(
+                "no primary slope ({})",
+                f.deep_error.as_deref().unwrap_or("k <= 0")
+            ),
+        },
+        FitOutcome::Error { error } => format!("no fit ({error})"),
     };
     println!(
         "done: {} grains (phi {:.3}), {} steps in {:.1} s ({:.2e} particle-steps/s, {} threads), {} samples, F_bottom {:.3} N at h = {:.1} mm, {fit_text}, I = {:.1e} -> {}",

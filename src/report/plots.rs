@@ -16,7 +16,7 @@
 //! `.png`, by extension) with [`Figure::write`] or to an SVG string with [`Figure::svg`].
 
 use super::ReportError;
-use crate::analysis::fit::{fit_points, CurveFit, FitOptions, FitPoints};
+use crate::analysis::fit::{fit_points, CurveFit, FitModel, FitOptions, FitPoints};
 use crate::analysis::normalise::Normalisation;
 use crate::analysis::table::{paper_k_lg, Basis, Branch, FieldTable, KMuTable};
 use crate::curve::Curve;
@@ -330,12 +330,15 @@ where
     let (v_lo, v_hi) =
         padded_range(all_v, 0.05).ok_or_else(|| ReportError::NoData("no finite force".into()))?;
     let (u_name, v_name) = fit.model.axis_names();
-    let slope_text = match fit.k_lg {
-        Some(k) => format!("k = {:.2}, K = lg k = {:.3}", fit.slope, k),
-        None => format!("K = {:.3}", fit.slope),
+    let slope_text = match (fit.deep, fit.k_lg) {
+        (Some(d), _) if fit.model == FitModel::Linear => {
+            format!("k = {:.2} (deep), {:.2} (two-segment)", d.k, fit.slope)
+        }
+        (_, Some(k)) => format!("k = {:.2}, K = lg k = {:.3}", fit.slope, k),
+        _ => format!("K = {:.3}", fit.slope),
     };
     let caption = format!(
-        "{} fit ({} origin): h0/R = {:.3}, {}",
+        "{} fit ({} origin): h0/R = {:.3} (breakpoint), {}",
         fit.model, fit.origin, fit.h0_over_r, slope_text
     );
 
@@ -381,6 +384,22 @@ where
         .map_err(draw_err)?
         .label("two-segment fit")
         .legend(|(x, y)| PathElement::new(vec![(x - 10, y), (x + 10, y)], RED.stroke_width(2)));
+    if let Some(d) = fit.deep.filter(|_| fit.model == FitModel::Linear) {
+        let green = RGBColor(0, 140, 60);
+        chart
+            .draw_series(LineSeries::new(
+                [d.x_min, d.x_max].map(|x| (x, d.f0 + d.k * x)),
+                green.stroke_width(2),
+            ))
+            .map_err(draw_err)?
+            .label(format!(
+                "primary slope over x in [{:.2}, {:.2}]",
+                d.x_min, d.x_max
+            ))
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x - 10, y), (x + 10, y)], green.stroke_width(2))
+            });
+    }
     chart
         .draw_series(DashedLineSeries::new(
             vec![(fit.breakpoint, v_lo), (fit.breakpoint, v_hi)],

@@ -200,19 +200,22 @@ pub fn write_sweep_report(out: &Path, data: &SweepData) -> Result<ReportFiles, R
         ));
     }
     html.push_str(&table.to_html());
-    html.push_str("<h2>Runs</h2>\n<table><tr><th>run</th><th>grid point</th><th>h0/R̃</th><th>k</th><th>K = lg k</th><th>K (bulk)</th><th>R² (2nd segment)</th></tr>\n");
+    html.push_str("<h2>Runs</h2>\n<p>k: the primary slope (least squares of F* over the deep window); h0/R̃: the break in (x, lg F*) from first contact; the two-segment line's k beside it.</p>\n<table><tr><th>run</th><th>grid point</th><th>h0/R̃</th><th>k</th><th>k 95% CI</th><th>K = lg k</th><th>K (bulk)</th><th>k (two-segment)</th></tr>\n");
     for r in &data.runs {
         let cell = |v: Option<f64>| v.map_or("–".to_string(), |x| format!("{x:.3}"));
         let f = r.fit.as_ref();
+        let d = f.and_then(|f| f.deep);
         html.push_str(&format!(
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
             r.id,
             html_escape(&r.label),
-            cell(f.map(|f| f.h0_over_r)),
+            cell(f.and_then(|f| f.h0_log).filter(|b| !b.at_bound).map(|b| b.h0_over_r)),
+            cell(d.map(|d| d.k)),
+            d.and_then(|d| d.k_ci)
+                .map_or("–".to_string(), |[lo, hi]| format!("[{lo:.2}, {hi:.2}]")),
+            cell(d.and_then(|d| d.k_lg)),
+            cell(d.and_then(|d| d.k_lg_bulk)),
             cell(f.map(|f| f.slope)),
-            cell(f.and_then(|f| f.k_lg)),
-            cell(f.and_then(|f| f.k_lg_bulk)),
-            cell(f.and_then(|f| f.r2_second)),
         ));
     }
     html.push_str("</table>\n");

@@ -29,6 +29,9 @@ pub enum StoreError {
     /// The lease is not the run's current one (expired and taken over, or ended).
     #[error("the lease is not current")]
     LeaseNotCurrent,
+    /// The sweep has finished: every run ended, nothing to cancel.
+    #[error("sweep {id} has finished (every run ended, nothing left to decide): a finished sweep cannot be cancelled")]
+    Finished { id: i64 },
     #[error("stored JSON: {0}")]
     Json(#[from] serde_json::Error),
     #[error("no randomness: {0}")]
@@ -132,6 +135,8 @@ pub struct Counts {
     pub cancelled: i64,
     /// Sum over leased runs of steps_done / steps_total (from heartbeats).
     pub leased_fraction: f64,
+    /// Decisions still to make (the sweep is not finished while any is).
+    pub pending: i64,
 }
 
 /// A run's row with its result (when it has one).
@@ -191,7 +196,8 @@ pub enum StoredCheckpoint {
 }
 
 /// What a claim did: the lease it granted, if a run was queued, and the runs whose expired
-/// leases it failed for good.
+/// leases ended them (failed for good, or answered from a twin's result): their points are
+/// to be decided.
 #[derive(Debug, Clone)]
 pub struct Claimed {
     pub claim: Option<Claim>,
@@ -247,6 +253,33 @@ const BATCH_ROWS: usize = 500;
 #[derive(Clone, Debug)]
 pub struct Store {
     pool: SqlitePool,
+}
+
+/// The sweeps whose decisions matter: those with `[replicates]` or `[refine]`.
+const DECIDING_SWEEP: &str =
+    "(SELECT 1 FROM sweeps s WHERE s.id = runs.sweep_id AND s.state = 'active' \
+     AND (json_extract(s.spec_json, '$.replicates') IS NOT NULL \
+          OR json_extract(s.spec_json, '$.refine') IS NOT NULL))";
+
+/// Records, in the caller's transaction, that the points of `run_ids` are to be decided.
+async fn enqueue_decisions(
+    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+    run_ids: &[i64],
+    now: i64,
+) -> Result<()> {
+    for chunk in run_ids.chunks(BATCH_ROWS) {
+        let marks = vec!["?"; chunk.len()].join(", ");
+        let sql = format!(
+            "INSERT OR IGNORE INTO decisions (sweep_id, idx, created_at) \
+             SELECT sweep_id, idx, ? FROM runs WHERE id IN ({marks}) AND EXISTS {DECIDING_SWEEP}"
+        );
+        let mut q = sqlx::query(&sql).bind(now);
+        for id in chunk {
+            q = q.bind(id);
+        }
+        q.execute(&mut **tx).await?;
+    }
+    Ok(())
 }
 
 impl Store {
@@ -366,6 +399,18 @@ impl Store {
         .await?
         .try_get(0)?;
         let cached = Self::insert_runs(&mut tx, sweep_id, runs, spec.recompute, now).await?;
+        if cached > 0 {
+            // points whose seeds came from the cache: no completion will come to decide them
+            sqlx::query(&format!(
+                "INSERT OR IGNORE INTO decisions (sweep_id, idx, created_at) \
+                 SELECT sweep_id, idx, ? FROM runs WHERE sweep_id = ? AND state = 'done' \
+                 AND EXISTS {DECIDING_SWEEP}"
+            ))
+            .bind(now)
+            .bind(sweep_id)
+            .execute(&mut *tx)
+            .await?;
+        }
         tx.commit().await?;
         Ok((sweep_id, cached))
     }
@@ -458,8 +503,25 @@ impl Store {
         runs: &[SweepRun],
         recompute: bool,
     ) -> Result<usize> {
+        let now = now_ms();
         let mut tx = self.pool.begin().await?;
-        let cached = Self::insert_runs(&mut tx, sweep_id, runs, recompute, now_ms()).await?;
+        let cached = Self::insert_runs(&mut tx, sweep_id, runs, recompute, now).await?;
+        if cached > 0 {
+            // added runs answered from the cache: their points are decided again
+            for chunk in runs.chunks(BATCH_ROWS) {
+                let marks = vec!["?"; chunk.len()].join(", ");
+                let sql = format!(
+                    "INSERT OR IGNORE INTO decisions (sweep_id, idx, created_at) \
+                     SELECT sweep_id, idx, ? FROM runs WHERE sweep_id = ? AND state = 'done' \
+                     AND idx IN ({marks}) AND EXISTS {DECIDING_SWEEP}"
+                );
+                let mut q = sqlx::query(&sql).bind(now).bind(sweep_id);
+                for r in chunk {
+                    q = q.bind(r.index as i64);
+                }
+                q.execute(&mut *tx).await?;
+            }
+        }
         tx.commit().await?;
         Ok(cached)
     }
@@ -613,6 +675,19 @@ impl Store {
         }
         let rows = q.fetch_all(&self.pool).await?;
         let mut out: Vec<(i64, Counts)> = ids.iter().map(|&id| (id, Counts::default())).collect();
+        let sql = format!(
+            "SELECT sweep_id, count(*) FROM decisions WHERE sweep_id IN ({marks}) GROUP BY sweep_id"
+        );
+        let mut q = sqlx::query(&sql);
+        for id in ids {
+            q = q.bind(id);
+        }
+        for r in q.fetch_all(&self.pool).await? {
+            let sweep: i64 = r.try_get(0)?;
+            if let Some((_, c)) = out.iter_mut().find(|(id, _)| *id == sweep) {
+                c.pending = r.try_get(1)?;
+            }
+        }
         for r in rows {
             let sweep: i64 = r.try_get(0)?;
             let state: String = r.try_get(1)?;
@@ -640,14 +715,34 @@ impl Store {
     pub async fn cancel_sweep(&self, id: i64) -> Result<u64> {
         let now = now_ms();
         let mut tx = self.pool.begin().await?;
-        let n = sqlx::query("UPDATE sweeps SET state = 'cancelled' WHERE id = ?")
+        // a finished sweep (every run ended, nothing left to decide) keeps its state: cancel
+        // has nothing to stop
+        let n = sqlx::query(
+            "UPDATE sweeps SET state = 'cancelled' WHERE id = ? AND (state = 'cancelled' \
+             OR EXISTS (SELECT 1 FROM runs WHERE sweep_id = sweeps.id \
+                        AND state IN ('queued', 'leased')) \
+             OR EXISTS (SELECT 1 FROM decisions WHERE sweep_id = sweeps.id))",
+        )
+        .bind(id)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        if n == 0 {
+            let exists = sqlx::query("SELECT 1 FROM sweeps WHERE id = ?")
+                .bind(id)
+                .fetch_optional(&mut *tx)
+                .await?
+                .is_some();
+            return Err(if exists {
+                StoreError::Finished { id }
+            } else {
+                StoreError::NotFound { what: "sweep", id }
+            });
+        }
+        sqlx::query("DELETE FROM decisions WHERE sweep_id = ?")
             .bind(id)
             .execute(&mut *tx)
-            .await?
-            .rows_affected();
-        if n == 0 {
-            return Err(StoreError::NotFound { what: "sweep", id });
-        }
+            .await?;
         let cancelled = sqlx::query(
             "UPDATE runs SET state = 'cancelled', lease_token = NULL, lease_expires = NULL, \
              updated_at = ? WHERE sweep_id = ? AND (state = 'queued' \
@@ -776,7 +871,9 @@ impl Store {
 
     /// Ends every lease that expired before `now`: a lost worker is a failed attempt
     /// (counted like `/fail`, so a run whose worker is killed every time ends `failed` after
-    /// `max_attempts`), and a run of a cancelled sweep is cancelled. Returns how many.
+    /// `max_attempts`), and a run of a cancelled sweep is cancelled; a run whose identity has
+    /// a result meanwhile is answered from it. Returns the runs that ended so (failed for
+    /// good or answered), whose points are to be decided.
     async fn reap_expired(
         tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
         now: i64,
@@ -789,7 +886,7 @@ impl Store {
         .bind(now)
         .execute(&mut **tx)
         .await?;
-        sqlx::query(concat!(
+        let expired = sqlx::query(concat!(
             "UPDATE runs SET failures = failures + 1, \
                  last_error = 'lease expired: the worker stopped sending heartbeats', \
                  state = CASE WHEN ",
@@ -801,14 +898,77 @@ impl Store {
         .bind(now)
         .bind(max_attempts)
         .fetch_all(&mut **tx)
+        .await?;
+        let mut ended = Vec::new();
+        for r in expired {
+            let (id, state): (i64, String) = (r.try_get(0)?, r.try_get(1)?);
+            // a run whose twin finished meanwhile is answered, not simulated again
+            let cached = state != "cancelled" && Self::answer_from_cache(tx, id, now).await?;
+            if cached || state == "failed" {
+                ended.push(id);
+            }
+        }
+        enqueue_decisions(tx, &ended, now).await?;
+        Ok(ended)
+    }
+
+    // ------------------------------------------------------------------ decisions
+
+    /// The oldest decisions still to make, up to `limit`, as (sweep id, run index).
+    pub async fn next_decisions(&self, limit: i64) -> Result<Vec<(i64, i64)>> {
+        let rows = sqlx::query(
+            "SELECT sweep_id, idx FROM decisions ORDER BY created_at, sweep_id, idx LIMIT ?",
+        )
+        .bind(limit)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| Ok((r.try_get(0)?, r.try_get(1)?)))
+            .collect()
+    }
+
+    /// A decision made: its row goes.
+    pub async fn drop_decision(&self, sweep_id: i64, idx: i64) -> Result<()> {
+        sqlx::query("DELETE FROM decisions WHERE sweep_id = ? AND idx = ?")
+            .bind(sweep_id)
+            .bind(idx)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    /// Decisions of sweep `sweep_id` still to make, but the one of run index `except`.
+    pub async fn other_decisions(&self, sweep_id: i64, except: i64) -> Result<i64> {
+        Ok(
+            sqlx::query("SELECT count(*) FROM decisions WHERE sweep_id = ? AND idx != ?")
+                .bind(sweep_id)
+                .bind(except)
+                .fetch_one(&self.pool)
+                .await?
+                .try_get(0)?,
+        )
+    }
+
+    /// Ends the leases that expired before now (see `reap_expired`), outside a claim: the
+    /// server's reaper calls it on a timer, so that status, tables and cancel are true while
+    /// no worker asks for work. Returns the runs it ended for good or answered.
+    pub async fn reap(&self, max_attempts: i64) -> Result<Vec<i64>> {
+        let mut tx = self.pool.begin().await?;
+        let ended = Self::reap_expired(&mut tx, now_ms(), max_attempts).await?;
+        tx.commit().await?;
+        Ok(ended)
+    }
+
+    /// At the server's start: every live lease gets at least one lease duration from now, so
+    /// that the time the server was down is not counted against workers that kept running.
+    pub async fn grace_leases(&self, lease_ms: i64) -> Result<u64> {
+        Ok(sqlx::query(
+            "UPDATE runs SET lease_expires = MAX(lease_expires, ?) WHERE state = 'leased'",
+        )
+        .bind(now_ms() + lease_ms)
+        .execute(&self.pool)
         .await?
-        .iter()
-        .filter_map(|r| match r.try_get::<String, _>(1) {
-            Ok(state) if state == "failed" => Some(r.try_get(0).map_err(StoreError::from)),
-            Ok(_) => None,
-            Err(e) => Some(Err(e.into())),
-        })
-        .collect()
+        .rows_affected())
     }
 
     /// Claims the next queued run (lowest id) in one atomic UPDATE, after ending the leases
@@ -1084,8 +1244,46 @@ impl Store {
             .map_err(StoreError::from)
     }
 
+    /// Up to `limit` stored results with id > `after` whose fit was made by other estimators
+    /// than `fit_version` (a failed fit counts as current), each as (result id, run spec JSON,
+    /// run.json, curve CSV), by id.
+    pub async fn stale_fits(
+        &self,
+        fit_version: u32,
+        after: i64,
+        limit: i64,
+    ) -> Result<Vec<(i64, String, String, String)>> {
+        let rows = sqlx::query(
+            "SELECT res.id, s.spec_json, res.metrics_json, c.csv FROM results res \
+             JOIN run_specs s ON s.spec_hash = res.spec_hash \
+             JOIN curves c ON c.result_id = res.id \
+             WHERE res.id > ? AND json_extract(res.fit_json, '$.error') IS NULL \
+             AND COALESCE(json_extract(res.fit_json, '$.fit_version'), 0) != ? \
+             ORDER BY res.id LIMIT ?",
+        )
+        .bind(after)
+        .bind(i64::from(fit_version))
+        .bind(limit)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.into_iter()
+            .map(|r| Ok((r.try_get(0)?, r.try_get(1)?, r.try_get(2)?, r.try_get(3)?)))
+            .collect()
+    }
+
+    /// Replaces a stored result's fit (a refit by today's estimators).
+    pub async fn set_fit(&self, result_id: i64, fit_json: &str) -> Result<()> {
+        sqlx::query("UPDATE results SET fit_json = ? WHERE id = ?")
+            .bind(fit_json)
+            .bind(result_id)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
     /// Stores the result of the run under `lease`, marks the run done, and answers every
-    /// queued run of the same identity (in sweeps that do not recompute) from it.
+    /// queued run of the same identity (in sweeps that do not recompute) from it. Returns the
+    /// result's id and the runs so answered (whose points are to be decided too).
     /// Refused with [`StoreError::LeaseNotCurrent`] unless the lease is the current one.
     pub async fn complete(
         &self,
@@ -1093,7 +1291,7 @@ impl Store {
         metrics_json: &str,
         fit_json: &str,
         curve_csv: &str,
-    ) -> Result<i64> {
+    ) -> Result<(i64, Vec<i64>)> {
         let now = now_ms();
         let mut tx = self.pool.begin().await?;
         let row = sqlx::query(
@@ -1131,21 +1329,53 @@ impl Store {
             .bind(run_id)
             .execute(&mut *tx)
             .await?;
-        sqlx::query(
+        let twins = sqlx::query(
             "UPDATE runs SET state = 'done', cached = 1, result_id = ?, updated_at = ? \
              WHERE spec_hash = ? AND solver_version = ? AND state = 'queued' \
-             AND sweep_id IN (SELECT id FROM sweeps WHERE recompute = 0 AND state = 'active')",
+             AND sweep_id IN (SELECT id FROM sweeps WHERE recompute = 0 AND state = 'active') \
+             RETURNING id",
         )
         .bind(result_id)
         .bind(now)
         .bind(&hash)
         .bind(&solver)
-        .execute(&mut *tx)
-        .await?;
+        .fetch_all(&mut *tx)
+        .await?
+        .iter()
+        .map(|r| r.try_get(0))
+        .collect::<std::result::Result<Vec<i64>, _>>()?;
         delete_checkpoint(&mut tx, run_id).await?;
         end_lease(&mut tx, lease, "done", now).await?;
+        let mut ended = twins.clone();
+        ended.push(run_id);
+        enqueue_decisions(&mut tx, &ended, now).await?;
         tx.commit().await?;
-        Ok(result_id)
+        Ok((result_id, twins))
+    }
+
+    /// Answers run `run_id` from the result cache if it was just put back in the queue (or
+    /// failed for good) while a result of its identity exists and its sweep does not
+    /// recompute: a requeued twin is never simulated again. Returns whether it was.
+    async fn answer_from_cache(
+        tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+        run_id: i64,
+        now: i64,
+    ) -> Result<bool> {
+        let done = sqlx::query(
+            "UPDATE runs SET state = 'done', cached = 1, updated_at = ?, result_id = \
+             (SELECT res.id FROM results res WHERE res.spec_hash = runs.spec_hash \
+              AND res.solver_version = runs.solver_version ORDER BY res.id LIMIT 1) \
+             WHERE id = ? AND state IN ('queued', 'failed') \
+             AND sweep_id IN (SELECT id FROM sweeps WHERE recompute = 0 AND state = 'active') \
+             AND EXISTS (SELECT 1 FROM results res WHERE res.spec_hash = runs.spec_hash \
+              AND res.solver_version = runs.solver_version)",
+        )
+        .bind(now)
+        .bind(run_id)
+        .execute(&mut **tx)
+        .await?
+        .rows_affected();
+        Ok(done > 0)
     }
 
     /// Records a failed attempt: the run is queued again, or failed with this error once it
@@ -1159,7 +1389,7 @@ impl Store {
             sweep_cancelled!(),
             " THEN 'cancelled' WHEN failures + 1 >= ? THEN 'failed' ELSE 'queued' END, \
                  lease_token = NULL, lease_expires = NULL, updated_at = ? \
-                 WHERE lease_token = ? AND state = 'leased' RETURNING state"
+                 WHERE lease_token = ? AND state = 'leased' RETURNING state, id"
         ))
         .bind(error)
         .bind(max_attempts)
@@ -1169,8 +1399,18 @@ impl Store {
         .await?
         .ok_or(StoreError::LeaseNotCurrent)?;
         end_lease(&mut tx, lease, "failed", now).await?;
+        let run_id: i64 = row.try_get(1)?;
+        let cached = Self::answer_from_cache(&mut tx, run_id, now).await?;
+        let state = if cached {
+            RunState::Done
+        } else {
+            parse_state(&row.try_get::<String, _>(0)?)?
+        };
+        if matches!(state, RunState::Done | RunState::Failed) {
+            enqueue_decisions(&mut tx, &[run_id], now).await?;
+        }
         tx.commit().await?;
-        parse_state(&row.try_get::<String, _>(0)?)
+        Ok(state)
     }
 
     /// Gives a lease back (a worker shutting down): the run is queued again, keeping its
@@ -1183,7 +1423,7 @@ impl Store {
             sweep_cancelled!(),
             " THEN 'cancelled' ELSE 'queued' END, lease_token = NULL, \
                  lease_expires = NULL, updated_at = ? \
-                 WHERE lease_token = ? AND state = 'leased' RETURNING state"
+                 WHERE lease_token = ? AND state = 'leased' RETURNING state, id"
         ))
         .bind(now)
         .bind(lease)
@@ -1191,7 +1431,15 @@ impl Store {
         .await?
         .ok_or(StoreError::LeaseNotCurrent)?;
         end_lease(&mut tx, lease, "released", now).await?;
+        let run_id: i64 = row.try_get(1)?;
+        let cached = Self::answer_from_cache(&mut tx, run_id, now).await?;
+        if cached {
+            enqueue_decisions(&mut tx, &[run_id], now).await?;
+        }
         tx.commit().await?;
+        if cached {
+            return Ok(RunState::Done);
+        }
         parse_state(&row.try_get::<String, _>(0)?)
     }
 
@@ -1272,4 +1520,135 @@ async fn end_lease(
         .execute(&mut **tx)
         .await?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sweep::SweepSpec;
+
+    const SWEEP: &str = r#"
+name = "twin"
+[base]
+bed = { width = 0.026, length = 0.026, height = 0.022 }
+intruder = { radius = 0.0045, height = 0.008, velocity = 0.05 }
+[grid]
+"material.friction_pp" = [MU]
+"#;
+
+    /// Every way a run ends writes what is to be decided in the same transaction, and the
+    /// rows outlive the store (a server killed before deciding finds them at start); a sweep
+    /// without `[replicates]` or `[refine]` has nothing to decide, and a cancel drops its rows.
+    #[tokio::test]
+    async fn decisions_are_written_with_the_ending_and_survive_a_restart() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.db");
+        let store = Store::open(&path).await.unwrap();
+        let replicated = SweepSpec::from_toml(&format!(
+            "{}[replicates]\ntarget = \"k\"\nrel_ci = 0.05\nmin = 2\nmax = 3\n",
+            SWEEP.replace("MU", "0.5")
+        ))
+        .unwrap();
+        let plain = SweepSpec::from_toml(&SWEEP.replace("MU", "0.6")).unwrap();
+        let (rep, _) = store
+            .create_sweep(&replicated, &replicated.expand(10).unwrap())
+            .await
+            .unwrap();
+        store
+            .create_sweep(&plain, &plain.expand(10).unwrap())
+            .await
+            .unwrap();
+        let w = store.touch_worker("w", 1, 1).await.unwrap();
+        let mut leases = Vec::new();
+        while let Some(c) = store.claim(w, None, 60_000, 1).await.unwrap().claim {
+            leases.push(c);
+        }
+        assert_eq!(leases.len(), 3, "two seeds and the plain run");
+        for c in &leases {
+            store.complete(&c.lease, "{}", "{}", "c").await.unwrap();
+        }
+        let pending = store.next_decisions(10).await.unwrap();
+        assert_eq!(
+            pending,
+            vec![(rep, 0), (rep, 1)],
+            "the plain sweep decides nothing"
+        );
+        assert_eq!(store.sweep_counts(rep).await.unwrap().pending, 2);
+        store.close().await;
+        let store = Store::open(&path).await.unwrap();
+        assert_eq!(
+            store.next_decisions(10).await.unwrap(),
+            pending,
+            "kept over a restart"
+        );
+        assert_eq!(store.other_decisions(rep, 0).await.unwrap(), 1);
+        store.drop_decision(rep, 0).await.unwrap();
+        assert_eq!(store.next_decisions(10).await.unwrap(), vec![(rep, 1)]);
+        // a decision is left: not finished, so a cancel stops it (and drops its row)
+        store.cancel_sweep(rep).await.unwrap();
+        assert!(store.next_decisions(10).await.unwrap().is_empty());
+        let plain_id = rep + 1;
+        assert!(
+            matches!(
+                store.cancel_sweep(plain_id).await,
+                Err(StoreError::Finished { .. })
+            ),
+            "every run ended and nothing to decide: a finished sweep is not cancelled"
+        );
+    }
+
+    /// Two sweeps with the same run, leased by two workers: one completes, the other's
+    /// attempt then fails, is released, or expires. Each time the second run is answered
+    /// from the first's result instead of going back to the queue (or failing for good).
+    #[tokio::test]
+    async fn a_requeued_twin_is_answered_from_the_cache() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(&dir.path().join("s.db")).await.unwrap();
+        let w1 = store.touch_worker("w1", 1, 1).await.unwrap();
+        let w2 = store.touch_worker("w2", 1, 1).await.unwrap();
+        let claim = |w| {
+            let store = store.clone();
+            async move {
+                store
+                    .claim(w, None, 60_000, 1)
+                    .await
+                    .unwrap()
+                    .claim
+                    .unwrap()
+            }
+        };
+        for (how, mu) in [("fail", "0.5"), ("release", "0.6"), ("expire", "0.7")] {
+            // a point of its own each time: the earlier results would answer it at creation
+            let spec = SweepSpec::from_toml(&SWEEP.replace("MU", mu)).unwrap();
+            let runs = spec.expand(10).unwrap();
+            store.create_sweep(&spec, &runs).await.unwrap();
+            store.create_sweep(&spec, &runs).await.unwrap();
+            let (a, b) = (claim(w1).await, claim(w2).await);
+            store.complete(&a.lease, "{}", "{}", "c").await.unwrap();
+            let state = match how {
+                "fail" => store.fail(&b.lease, "oom", 1).await.unwrap(),
+                "release" => store.release(&b.lease).await.unwrap(),
+                _ => {
+                    sqlx::query("UPDATE runs SET lease_expires = 0 WHERE id = ?")
+                        .bind(b.run_id)
+                        .execute(&store.pool)
+                        .await
+                        .unwrap();
+                    let c = store.claim(w1, None, 60_000, 1).await.unwrap();
+                    assert!(c.claim.is_none(), "{how}: nothing left to claim");
+                    assert_eq!(c.failed_for_good, vec![b.run_id], "{how}: decided for");
+                    parse_state(&store.get_run(b.run_id).await.unwrap().state).unwrap()
+                }
+            };
+            assert_eq!(state, RunState::Done, "{how}");
+            let run = store.get_run(b.run_id).await.unwrap();
+            assert_eq!(run.state, "done", "{how}");
+            // the stored result of the run that completed (the same curve text)
+            assert_eq!(
+                store.run_curve(b.run_id).await.unwrap().as_deref(),
+                Some("c"),
+                "{how}"
+            );
+        }
+    }
 }

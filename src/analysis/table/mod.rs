@@ -11,15 +11,18 @@
 //!   seeds weighs more), with the standard errors of a and b, on the material basis (ρ) and
 //!   on the bulk basis (ρ_bulk = φ ρ, the paper's likely convention), each labelled.
 //!
-//! Tables are built from linear-model fits only (`slope` = k); runs fitted with another model
-//! are skipped and counted.
+//! Each table reads one [`Estimator`] and says which: by default the primary slope (least
+//! squares over the deep window) with the paper's h0, or the two-segment line's slope and
+//! breakpoint (`two-segment`). Tables take linear-model fits only: runs fitted with another
+//! model are skipped and counted.
 //!
 //! Three rooms: this file groups runs into series and rows ([`field_table`], [`k_mu_table`]);
 //! [`eq10`] fits and evaluates the paper's Eq. 10; [`render`] writes a table as markdown,
 //! CSV (units in the headers, through the `csv` crate) or JSON, one renderer per format for
 //! the CLI, the API and the report alike ([`FieldTable::render`], [`KMuTable::render`]).
 
-use super::fit::{CurveFit, FitModel};
+use super::fit::{CurveFit, EstimatedSlope, FitModel};
+use super::primary::Estimator;
 use super::stats::Summary;
 use super::AnalysisError;
 use crate::spec::RunSpec;
@@ -50,6 +53,11 @@ pub struct RunSummary {
 impl RunSummary {
     pub fn new(params: BTreeMap<String, Value>, fit: Option<CurveFit>) -> Self {
         RunSummary { params, fit }
+    }
+
+    /// What `estimator` reads from this run's fit (`None` without one).
+    pub fn estimate(&self, estimator: Estimator) -> Option<EstimatedSlope> {
+        self.fit.as_ref().and_then(|f| f.estimate(estimator))
     }
 
     /// The spec's wire form (every default filled) flattened to dotted fields.
@@ -150,17 +158,17 @@ fn mark_targets<'a>(
 }
 
 impl GroupStats {
-    fn of(runs: &[&RunSummary]) -> Self {
-        let fits: Vec<&CurveFit> = runs.iter().filter_map(|r| r.fit.as_ref()).collect();
+    fn of(runs: &[&RunSummary], estimator: Estimator) -> Self {
+        let fits: Vec<EstimatedSlope> = runs.iter().filter_map(|r| r.estimate(estimator)).collect();
         let mut seeds: Vec<u64> = runs.iter().filter_map(|r| r.seed()).collect();
         seeds.sort_unstable();
         GroupStats {
             n_runs: runs.len(),
             n_fitted: fits.len(),
-            n_h0_at_bound: fits.iter().filter(|f| f.breakpoint_at_bound).count(),
+            n_h0_at_bound: fits.iter().filter(|f| f.h0_at_bound).count(),
             seeds,
-            k: Summary::of(fits.iter().map(|f| f.slope)),
-            k_bulk: Summary::of(fits.iter().filter_map(|f| f.slope_bulk)),
+            k: Summary::of(fits.iter().map(|f| f.k)),
+            k_bulk: Summary::of(fits.iter().filter_map(|f| f.k_bulk)),
             k_lg: Summary::of(fits.iter().filter_map(|f| f.k_lg)),
             k_lg_bulk: Summary::of(fits.iter().filter_map(|f| f.k_lg_bulk)),
             h0_over_r: Summary::of(fits.iter().map(|f| f.h0_over_r)),
@@ -171,11 +179,11 @@ impl GroupStats {
                     let who = r
                         .seed()
                         .map_or("a run".to_string(), |s| format!("seed {s}"));
-                    match &r.fit {
-                        None => Some(format!("{who}: no fit, out of every mean")),
+                    match r.estimate(estimator) {
+                        None => Some(format!("{who}: no {estimator} fit, out of every mean")),
                         Some(f) if f.k_lg.is_none() => Some(format!(
                             "{who}: k = {:.3} ≤ 0 has no K = lg k, out of the K means",
-                            f.slope
+                            f.k
                         )),
                         Some(_) => None,
                     }
@@ -209,6 +217,9 @@ pub struct FieldSeries {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FieldTable {
     pub field: String,
+    /// The slope and h0 every row reads.
+    #[serde(default)]
+    pub estimator: Estimator,
     pub series: Vec<FieldSeries>,
     pub n_runs: usize,
     pub n_skipped: usize,
@@ -283,6 +294,9 @@ impl KMuSeries {
 /// The K(μ) table of README "Fitting curves".
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct KMuTable {
+    /// The slope and h0 every row reads.
+    #[serde(default)]
+    pub estimator: Estimator,
     pub series: Vec<KMuSeries>,
     pub n_runs: usize,
     pub n_skipped: usize,
@@ -393,11 +407,17 @@ fn group<'a>(runs: &'a [RunSummary], field: &str) -> (Vec<Group<'a>>, Vec<String
     (groups, skipped)
 }
 
-/// K and h0 against any swept field (R̃, ρ, shape, …), per series.
+/// K and h0 against any swept field (R̃, ρ, shape, …), per series, by the primary estimator.
 pub fn field_table(runs: &[RunSummary], field: &str) -> FieldTable {
+    field_table_by(runs, field, Estimator::Deep)
+}
+
+/// [`field_table`] by the given estimator.
+pub fn field_table_by(runs: &[RunSummary], field: &str, estimator: Estimator) -> FieldTable {
     let (groups, skipped) = group(runs, field);
     FieldTable {
         field: field.to_string(),
+        estimator,
         series: groups
             .into_iter()
             .map(|g| FieldSeries {
@@ -408,7 +428,7 @@ pub fn field_table(runs: &[RunSummary], field: &str) -> FieldTable {
                     .into_iter()
                     .map(|(value, runs)| FieldRow {
                         value,
-                        stats: GroupStats::of(&runs),
+                        stats: GroupStats::of(&runs, estimator),
                     })
                     .collect(),
             })
@@ -420,8 +440,13 @@ pub fn field_table(runs: &[RunSummary], field: &str) -> FieldTable {
 }
 
 /// The K(μ) table: `field_table` over `material.friction_pp` plus Eq. 10 per branch and
-/// basis. Rows whose μ is not a number are skipped.
+/// basis, by the primary estimator. Rows whose μ is not a number are skipped.
 pub fn k_mu_table(runs: &[RunSummary]) -> KMuTable {
+    k_mu_table_by(runs, Estimator::Deep)
+}
+
+/// [`k_mu_table`] by the given estimator.
+pub fn k_mu_table_by(runs: &[RunSummary], estimator: Estimator) -> KMuTable {
     let (groups, mut skipped) = group(runs, FRICTION_FIELD);
     let mut series = Vec::new();
     for g in groups {
@@ -436,19 +461,19 @@ pub fn k_mu_table(runs: &[RunSummary]) -> KMuTable {
                 continue;
             };
             let branch = Branch::of(mu) as u8;
-            for fit in group_runs.iter().filter_map(|r| r.fit.as_ref()) {
+            for fit in group_runs.iter().filter_map(|r| r.estimate(estimator)) {
                 points
                     .entry((Basis::Material as u8, branch))
                     .or_default()
-                    .push((mu, fit.slope));
-                if let Some(kb) = fit.slope_bulk {
+                    .push((mu, fit.k));
+                if let Some(kb) = fit.k_bulk {
                     points
                         .entry((Basis::Bulk as u8, branch))
                         .or_default()
                         .push((mu, kb));
                 }
             }
-            rows.push((mu, GroupStats::of(group_runs)));
+            rows.push((mu, GroupStats::of(group_runs, estimator)));
         }
         let mut eq10 = Vec::new();
         let mut breaks = Vec::new();
@@ -497,6 +522,7 @@ pub fn k_mu_table(runs: &[RunSummary]) -> KMuTable {
         });
     }
     KMuTable {
+        estimator,
         series,
         n_runs: runs.len(),
         n_skipped: skipped.len(),
@@ -521,8 +547,9 @@ mod tests {
         ))
         .unwrap();
         let norm = Normalisation::from_spec(&spec, Some(PHI)).unwrap();
+        // the break above the deep window (x ≥ max(0.15, d/R̃)): both estimators see k
         let syn = Synthetic {
-            x0: 0.4,
+            x0: 0.1,
             k1: 2.0,
             k: PHI * paper_k(mu),
             f_start: 0.3,
@@ -776,7 +803,7 @@ mod tests {
         let csv = table.to_csv().unwrap();
         let header = csv.lines().next().unwrap();
         assert!(header.starts_with("series,mu_pp [1],k_mean [1]"));
-        assert!(header.ends_with("K_paper [1],K_fit_material [1],K_fit_bulk [1]"));
+        assert!(header.ends_with("K_paper [1],K_fit_material [1],K_fit_bulk [1],estimator"));
         assert_eq!(csv.lines().count(), 10);
         let eq = table.eq10_csv().unwrap();
         assert_eq!(eq.lines().count(), 5);

@@ -3,6 +3,7 @@
 //! for the CLI, the API and the report alike.
 
 use super::{cell, BreakRow, FieldTable, GroupStats, KMuTable};
+use crate::analysis::primary::Estimator;
 use crate::analysis::stats::Summary;
 use crate::analysis::AnalysisError;
 use serde::Serialize;
@@ -241,6 +242,7 @@ impl Table for FieldTable {
              k, K on the material basis (ρ), k_bulk, K_bulk on the bulk basis (φρ).\n",
             self.n_runs, self.n_skipped
         );
+        let _ = writeln!(s, "{}\n", estimator_line(self.estimator));
         for series in &self.series {
             let _ = writeln!(s, "## Series: {}\n", series.label);
             let _ = writeln!(s, "| {} {STATS_MD_HEADER}", self.field);
@@ -266,17 +268,28 @@ impl Table for FieldTable {
             header_with_unit(&self.field, field_unit(&self.field)),
         ];
         header.extend(STATS_CSV_HEADERS.iter().map(|h| h.to_string()));
+        header.push("estimator".to_string());
         let mut out = CsvText::new();
         out.row(&header)?;
         for series in &self.series {
             for row in &series.rows {
                 let mut fields = vec![series.label.clone(), cell(&row.value)];
                 fields.extend(stats_csv(&row.stats));
+                fields.push(self.estimator.to_string());
                 out.row(&fields)?;
             }
         }
         out.finish()
     }
+}
+
+/// The line a table opens with: which estimator its k and h0 are, and the reading of K.
+pub fn estimator_line(estimator: Estimator) -> String {
+    format!(
+        "Estimator `{estimator}`: {}. K = lg k (this project's reading of Eq. 8; Eq. 8 read \
+         literally, lg F* linear in x, gives the fit's `h0_log.k_semilog`).",
+        estimator.describe()
+    )
 }
 
 /// What the break lines of a K(μ) table say.
@@ -316,6 +329,7 @@ impl Table for KMuTable {
              Paper: Eq. 10, K = lg(a + b μ).\n",
             self.n_runs, self.n_skipped
         );
+        let _ = writeln!(s, "{}\n", estimator_line(self.estimator));
         for series in &self.series {
             let _ = writeln!(s, "## Series: {}\n", series.label);
             let _ = writeln!(
@@ -385,9 +399,14 @@ impl Table for KMuTable {
         let mut header = vec!["series".to_string(), "mu_pp [1]".to_string()];
         header.extend(STATS_CSV_HEADERS.iter().map(|h| h.to_string()));
         header.extend(
-            ["K_paper [1]", "K_fit_material [1]", "K_fit_bulk [1]"]
-                .iter()
-                .map(|h| h.to_string()),
+            [
+                "K_paper [1]",
+                "K_fit_material [1]",
+                "K_fit_bulk [1]",
+                "estimator",
+            ]
+            .iter()
+            .map(|h| h.to_string()),
         );
         let mut out = CsvText::new();
         out.row(&header)?;
@@ -398,6 +417,7 @@ impl Table for KMuTable {
                 fields.push(format!("{}", row.k_lg_paper));
                 fields.push(num(row.k_lg_fit));
                 fields.push(num(row.k_lg_bulk_fit));
+                fields.push(self.estimator.to_string());
                 out.row(&fields)?;
             }
         }
@@ -417,6 +437,7 @@ impl KMuTable {
              Paper: Eq. 10, K = lg(a + b μ).</p>",
             self.n_runs, self.n_skipped
         );
+        let _ = writeln!(s, "<p>{}</p>", html_escape(&estimator_line(self.estimator)));
         let head = |cells: &[&str]| {
             let th: String = cells
                 .iter()

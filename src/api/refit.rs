@@ -1,0 +1,65 @@
+//! The service's fits: one function fits a stored or uploaded curve with the defaults every
+//! table reads, and at start the server refits every stored result whose fit was made by
+//! older estimators ([`crate::analysis::FIT_VERSION`]), so that a served table never mixes
+//! estimators. CPU work: both run on blocking threads, never on the async runtime's.
+
+use super::ServeError;
+use crate::analysis::{fit_curve, FitOptions, FitOutcome, Normalisation, FIT_VERSION};
+use crate::curve::Curve;
+use crate::runner::RunRecord;
+use crate::spec::RunSpec;
+use crate::store::{Store, StoreError};
+
+/// Results refitted per batch (one blocking task and one read of the store a batch).
+const REFIT_BATCH: i64 = 64;
+
+/// The default fit of a curve of a run of `spec` on a bed of solid fraction `phi`.
+pub fn fit_run(spec: &RunSpec, curve: &Curve, phi: f64) -> FitOutcome {
+    Normalisation::from_spec(spec, Some(phi))
+        .and_then(|norm| fit_curve(curve, &norm, &FitOptions::default()))
+        .into()
+}
+
+/// The fit of one stored result from its stored texts; an unreadable text is a failed fit
+/// that says which.
+fn fit_stored(spec_json: &str, metrics_json: &str, curve_csv: &str) -> FitOutcome {
+    let parsed = RunSpec::from_json(spec_json)
+        .map_err(|e| format!("stored spec: {e}"))
+        .and_then(|spec| {
+            let record: RunRecord =
+                serde_json::from_str(metrics_json).map_err(|e| format!("stored run.json: {e}"))?;
+            let curve = Curve::from_csv(curve_csv).map_err(|e| format!("stored curve: {e}"))?;
+            Ok((spec, record, curve))
+        });
+    match parsed {
+        Ok((spec, record, curve)) => fit_run(&spec, &curve, record.metrics.solid_fraction),
+        Err(error) => FitOutcome::Error { error },
+    }
+}
+
+/// Refits every stored result of older estimators; returns how many were refitted.
+pub async fn refit_stale(store: &Store) -> Result<usize, ServeError> {
+    let (mut after, mut done) = (0, 0);
+    loop {
+        let batch = store.stale_fits(FIT_VERSION, after, REFIT_BATCH).await?;
+        let Some(last) = batch.last().map(|b| b.0) else {
+            return Ok(done);
+        };
+        after = last;
+        let fits = tokio::task::spawn_blocking(move || {
+            batch
+                .into_iter()
+                .map(|(id, spec, metrics, curve)| {
+                    let fit = fit_stored(&spec, &metrics, &curve);
+                    (id, serde_json::to_string(&fit))
+                })
+                .collect::<Vec<_>>()
+        })
+        .await
+        .map_err(std::io::Error::other)?;
+        for (id, json) in fits {
+            store.set_fit(id, &json.map_err(StoreError::from)?).await?;
+            done += 1;
+        }
+    }
+}
