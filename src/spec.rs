@@ -239,6 +239,12 @@ impl Friction {
         if mu < 0.0 {
             return Err(SpecError::rule(field, "friction coefficient must be >= 0"));
         }
+        if mu > MAX_FRICTION {
+            return Err(SpecError::rule(
+                field,
+                format!("friction coefficient must be at most {MAX_FRICTION}"),
+            ));
+        }
         Ok(Friction(mu))
     }
     /// Frictionless (used while a bed is prepared).
@@ -396,6 +402,30 @@ fn finite(field: &str, v: f64) -> Result<f64, SpecError> {
     }
 }
 
+/// Physical bounds of the material and intruder fields: beyond them no granular material is
+/// (or the run is no slow penetration), and a worker's time step or run time would be absurd.
+/// Densest solid element (osmium) 22,590 kg/m³; lightest solids (aerogels) about 1 kg/m³.
+pub const DENSITY_RANGE_KG_M3: (f64, f64) = (1.0, 25_000.0);
+/// Soft gels about 1 kPa; diamond about 1.2 TPa.
+pub const YOUNGS_MODULUS_RANGE_PA: (f64, f64) = (1e3, 1.2e12);
+/// The fastest intruder, m/s: far above any quasistatic penetration (the paper's is 0.003).
+pub const MAX_VELOCITY_M_S: f64 = 10.0;
+/// The largest friction coefficient (measured dry friction stays below about 2).
+pub const MAX_FRICTION: f64 = 10.0;
+
+/// `v` within [lo, hi] (both inclusive), else a rule naming the bounds and their unit.
+fn within(field: &str, v: f64, (lo, hi): (f64, f64), unit: &str) -> Result<f64, SpecError> {
+    finite(field, v)?;
+    if v >= lo && v <= hi {
+        Ok(v)
+    } else {
+        Err(SpecError::rule(
+            field,
+            format!("must lie in [{lo:e}, {hi:e}] {unit} (the physical range)"),
+        ))
+    }
+}
+
 fn positive(field: &str, v: f64) -> Result<f64, SpecError> {
     finite(field, v)?;
     if v > 0.0 {
@@ -466,8 +496,13 @@ impl RunSpec {
 
         let m = &raw.material;
         let material = MaterialSpec {
-            density: positive("material.density", m.density)?,
-            youngs_modulus: positive("material.youngs_modulus", m.youngs_modulus)?,
+            density: within("material.density", m.density, DENSITY_RANGE_KG_M3, "kg/m³")?,
+            youngs_modulus: within(
+                "material.youngs_modulus",
+                m.youngs_modulus,
+                YOUNGS_MODULUS_RANGE_PA,
+                "Pa",
+            )?,
             poisson_ratio: finite("material.poisson_ratio", m.poisson_ratio)?,
             restitution: finite("material.restitution", m.restitution)?,
             friction_pp: Friction::new("material.friction_pp", m.friction_pp)?,
@@ -500,7 +535,16 @@ impl RunSpec {
             shape,
             radius,
             height: positive("intruder.height", i.height)?,
-            velocity: positive("intruder.velocity", i.velocity)?,
+            velocity: {
+                let v = positive("intruder.velocity", i.velocity)?;
+                if v > MAX_VELOCITY_M_S {
+                    return Err(SpecError::rule(
+                        "intruder.velocity",
+                        format!("must be at most {MAX_VELOCITY_M_S} m/s (a slow penetration)"),
+                    ));
+                }
+                v
+            },
             friction: Friction::new("intruder.friction", i.friction)?,
         };
         let (hx, hy) = intruder.half_extents();

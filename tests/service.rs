@@ -1553,15 +1553,25 @@ fn a_late_body_keeps_the_connection_usable_or_closes_it_openly() {
     assert!(head.contains("connection: close"), "{head}");
 }
 
-/// Fault 4: specs a worker could never finish (a 100 m box, v = 1e-300 m/s, a time step of
-/// 1e-300 of the critical one, absurd moduli and densities) are refused at submit with the
-/// field, the estimate and the server flag, and nothing is queued.
+/// Specs a worker could never finish (a 100 m box, v = 1e-300 m/s, a time step of 1e-300 of
+/// the critical one, a bed whose settle alone is beyond the budget) are refused at submit with
+/// the field, the estimate and the server flag, and nothing is queued; moduli, densities,
+/// velocities and friction beyond their physical bounds are refused by the spec's rules.
 #[test]
 fn runs_beyond_the_servers_budget_are_refused_at_submit() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // 1e11 particle-steps a run: the stiff, light case below presses in 7.9e10 and settles
+    // in 8.0e10 (`submit --dry-run`), so only its settle puts it over
     let srv = Server::start(
         "budget",
-        &["--max-grains-per-run", "1e6", "--max-sweep-bytes", "200000"],
+        &[
+            "--max-grains-per-run",
+            "1e6",
+            "--max-sweep-bytes",
+            "200000",
+            "--max-particle-steps-per-run",
+            "1e11",
+        ],
     );
     let cases = [
         (
@@ -1579,15 +1589,33 @@ fn runs_beyond_the_servers_budget_are_refused_at_submit() {
             "intruder.velocity",
             "time_step_factor",
         ),
+        // beyond the physical bounds, refused by the spec's rules before any estimate
         (
             json!({ "material": { "youngs_modulus": 1.7e308 } }),
-            "intruder.velocity",
-            "particle-steps",
+            "base.material.youngs_modulus",
+            "physical range",
         ),
         (
             json!({ "material": { "density": 5e-324 } }),
-            "intruder.velocity",
-            "particle-steps",
+            "base.material.density",
+            "physical range",
+        ),
+        (
+            json!({ "intruder": { "velocity": 1e5 } }),
+            "base.intruder.velocity",
+            "at most 10 m/s",
+        ),
+        (
+            json!({ "material": { "friction_pp": 1e9 } }),
+            "base.material.friction_pp",
+            "at most 10",
+        ),
+        // within bounds, the bed's settle counts in the budget: a stiff, light material
+        // settles in many short steps
+        (
+            json!({ "material": { "youngs_modulus": 1e12, "density": 1.0 } }),
+            "bed",
+            "settling the bed",
         ),
     ];
     for (change, field, says) in cases {

@@ -188,6 +188,21 @@ fn check_budget(
                 ),
             }));
         }
+        // the work a worker does for the run is its bed's settle too (once a bed, but the
+        // first run of a bed pays it): the same estimate `submit --dry-run` prints
+        let settle = c.grains * c.settle_steps;
+        let total = c.particle_steps + settle;
+        if total.is_nan() || total > cfg.max_particle_steps_per_run {
+            return Err(ApiError::Invalid(SweepError {
+                field: "bed".into(),
+                rule: format!(
+                    "settling the bed takes {:.3e} steps of dt = {:.3e} s for {:.3e} grains: with \
+                     the penetration {:.3e} particle-steps, more than this server's limit of \
+                     {:.3e} per run (--max-particle-steps-per-run){at}",
+                    c.settle_steps, c.dt_s, c.grains, total, cfg.max_particle_steps_per_run
+                ),
+            }));
+        }
     }
     Ok(())
 }
