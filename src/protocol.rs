@@ -584,7 +584,8 @@ pub struct Lease {
 pub enum HeartbeatAction {
     /// Keep going; the lease now expires at `expires_at`.
     Continue,
-    /// The sweep was cancelled: stop the run (the lease is over).
+    /// Stop the run (the lease is over): its sweep was cancelled, or the attempt ran past the
+    /// server's wall-clock cap (`--max-run-hours`; the run is failed with that reason).
     Cancel,
 }
 

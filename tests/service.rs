@@ -311,7 +311,11 @@ fn a_twin_answered_from_the_cache_is_decided_for_in_its_own_sweep() {
 #[test]
 fn hostile_requests_are_refused_or_bounded_with_a_json_error() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let srv = Server::start("hostile", &["--max-attempts", "1"]);
+    // an attempt may take 1.8 s of wall clock
+    let srv = Server::start(
+        "hostile",
+        &["--max-attempts", "1", "--max-run-hours", "0.0005"],
+    );
     let json_error = |code: u16, text: &str, want: u16| {
         assert_eq!(code, want, "{text}");
         let v: Value = serde_json::from_str(text).unwrap_or_else(|_| panic!("not JSON: {text:?}"));
@@ -396,6 +400,32 @@ fn hostile_requests_are_refused_or_bounded_with_a_json_error() {
     assert_eq!(
         srv.get(&format!("/api/v1/sweeps/{id}"))["state"],
         before["state"]
+    );
+    // a worker that heartbeats forever on one run: past the wall-clock cap its lease ends
+    let mut slow = sweep.clone();
+    slow["grid"] = json!({ "material.friction_pp": [0.4] });
+    srv.submit(&slow);
+    let (code, lease) = srv.post("/api/v1/leases", &srv.work, &json!({ "worker": "slow" }));
+    assert_eq!(code, 200, "{lease}");
+    let token = lease["lease"].as_str().unwrap();
+    let beat = || {
+        srv.post(
+            &format!("/api/v1/leases/{token}/heartbeat"),
+            &srv.work,
+            &json!({}),
+        )
+    };
+    assert_eq!(beat().1["action"], "continue");
+    std::thread::sleep(Duration::from_millis(2000));
+    assert_eq!(beat().1["action"], "cancel", "past the cap");
+    let run = srv.get(&format!("/api/v1/runs/{}", lease["run_id"]));
+    assert_eq!(run["state"], "failed", "{run}");
+    assert!(
+        run["last_error"]
+            .as_str()
+            .unwrap()
+            .contains("--max-run-hours"),
+        "{run}"
     );
 }
 

@@ -52,6 +52,8 @@ pub struct ServerConfig {
     pub lease_ms: i64,
     /// Failures (reported or expired leases) after which a run is failed with its last error.
     pub max_attempts: i64,
+    /// Longest one attempt may hold its lease, ms (`--max-run-hours`).
+    pub max_run_ms: i64,
     pub max_runs_per_sweep: usize,
     /// Largest JSON body, bytes.
     pub max_body_bytes: usize,
@@ -1065,18 +1067,24 @@ async fn filtered_runs(
     )
     .into_keys()
     .collect();
-    let mut kept = Vec::new();
-    for r in rows {
-        let spec: RawRunSpec = serde_json::from_str(&r.spec_json).map_err(StoreError::from)?;
-        let flat = crate::dotted::flatten(&spec.to_full_value().map_err(StoreError::from)?);
-        let ok = q
-            .iter()
-            .all(|(k, want)| flat.get(k).is_some_and(|v| matches(v, want)));
-        known.extend(flat.into_keys());
-        if ok {
-            kept.push(r);
+    // parsing every stored spec is CPU work: off the async threads
+    let filters = q.clone();
+    let (kept, known) = blocking(move || {
+        let mut kept = Vec::new();
+        for r in rows {
+            let spec: RawRunSpec = serde_json::from_str(&r.spec_json).map_err(StoreError::from)?;
+            let flat = crate::dotted::flatten(&spec.to_full_value().map_err(StoreError::from)?);
+            let ok = filters
+                .iter()
+                .all(|(k, want)| flat.get(k).is_some_and(|v| matches(v, want)));
+            known.extend(flat.into_keys());
+            if ok {
+                kept.push(r);
+            }
         }
-    }
+        Ok((kept, known))
+    })
+    .await?;
     if let Some(k) = q.keys().find(|k| !known.contains(k.as_str())) {
         return Err(bad(
             k,
@@ -1169,14 +1177,30 @@ fn require_json(headers: &HeaderMap) -> ApiResult<()> {
 async fn summaries(st: &AppState, sweep: i64) -> ApiResult<Vec<RunSummary>> {
     st.store.get_sweep(sweep).await?;
     let rows = st.store.list_runs(sweep, Some("done")).await?;
-    let mut out = Vec::with_capacity(rows.len());
-    for r in rows {
-        let spec =
-            RunSpec::from_json(&r.spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
-        let fit = stored_fit(r.fit_json.as_deref())?;
-        out.push(RunSummary::from_spec(&spec, fit).map_err(|e| ApiError::Internal(e.to_string()))?);
-    }
-    Ok(out)
+    // parsing every stored spec and fit is CPU work: off the async threads, so that a big
+    // sweep's table cannot stall heartbeats and claims
+    blocking(move || {
+        let mut out = Vec::with_capacity(rows.len());
+        for r in rows {
+            let spec =
+                RunSpec::from_json(&r.spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
+            let fit = stored_fit(r.fit_json.as_deref())?;
+            out.push(
+                RunSummary::from_spec(&spec, fit).map_err(|e| ApiError::Internal(e.to_string()))?,
+            );
+        }
+        Ok(out)
+    })
+    .await
+}
+
+/// Runs CPU work on a blocking thread.
+async fn blocking<T: Send + 'static>(
+    work: impl FnOnce() -> ApiResult<T> + Send + 'static,
+) -> ApiResult<T> {
+    tokio::task::spawn_blocking(work)
+        .await
+        .map_err(|e| ApiError::Internal(e.to_string()))?
 }
 
 fn table_format(format: Option<TableFormat>, headers: &HeaderMap) -> TableFormat {
@@ -1391,6 +1415,20 @@ async fn heartbeat(
 ) -> ApiResult<Json<HeartbeatReply>> {
     let p: Progress = read_json(body, st.cfg.max_body_bytes).await?;
     p.check().map_err(|(field, rule)| bad(field, rule))?;
+    // an attempt past the wall-clock cap ends here, failed for good with the reason
+    if st.store.lease_age_ms(&lease).await? > st.cfg.max_run_ms {
+        let reason = format!(
+            "ran longer than this server's limit of {:.1} hours an attempt (--max-run-hours)",
+            st.cfg.max_run_ms as f64 / 3.6e6
+        );
+        st.store.fail(&lease, &reason, 1).await?;
+        tracing::warn!(reason = %reason, "run failed for good");
+        schedule::wake(&st);
+        return Ok(Json(HeartbeatReply {
+            action: HeartbeatAction::Cancel,
+            expires_at: None,
+        }));
+    }
     Ok(Json(
         match st.store.heartbeat(&lease, &p, st.cfg.lease_ms).await? {
             HeartbeatAnswer::Continue { expires_at } => HeartbeatReply {

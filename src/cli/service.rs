@@ -22,6 +22,11 @@ pub struct ServeArgs {
     /// and an expired lease, a worker lost without a word, both count).
     #[arg(long, default_value_t = 3)]
     pub max_attempts: i64,
+    /// Longest one attempt of a run may take, hours: a run still leased after it is failed
+    /// for good with that reason at its next heartbeat (a worker stuck on an absurd run
+    /// cannot hold its slot forever).
+    #[arg(long, default_value_t = 720.0)]
+    pub max_run_hours: f64,
     /// Largest grid accepted.
     #[arg(long, default_value_t = demsweep::sweep::DEFAULT_MAX_RUNS)]
     pub max_runs_per_sweep: usize,
@@ -250,7 +255,11 @@ pub fn exec_serve(a: ServeArgs) -> Result<()> {
             bail!("{flag} must be a finite number > 0");
         }
     }
+    if !(a.max_run_hours.is_finite() && a.max_run_hours > 0.0) {
+        bail!("--max-run-hours must be a finite number > 0");
+    }
     let cfg = demsweep::api::ServerConfig {
+        max_run_ms: (a.max_run_hours * 3.6e6) as i64,
         db: a.db,
         listen: a.listen,
         lease_ms: lease.as_millis() as i64,

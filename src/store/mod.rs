@@ -912,6 +912,20 @@ impl Store {
         Ok(ended)
     }
 
+    /// How long ago lease `lease` was granted, ms (refused unless it is a run's current one).
+    pub async fn lease_age_ms(&self, lease: &str) -> Result<i64> {
+        let granted: i64 = sqlx::query(
+            "SELECT l.granted_at FROM leases l JOIN runs r ON r.lease_token = l.token \
+             WHERE l.token = ? AND r.state = 'leased'",
+        )
+        .bind(lease)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or(StoreError::LeaseNotCurrent)?
+        .try_get(0)?;
+        Ok(now_ms() - granted)
+    }
+
     // ------------------------------------------------------------------ decisions
 
     /// The oldest decisions still to make, up to `limit`, as (sweep id, run index).
