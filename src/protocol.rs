@@ -464,7 +464,10 @@ pub struct FieldQuery {
     /// The sweep whose done runs are tabulated.
     pub sweep: i64,
     /// The swept field (dotted path, `+`-joined for a joined axis, e.g.
-    /// `bed.width+bed.length`).
+    /// `bed.width+bed.length`); a well-formed path that is no run-spec field answers 404.
+    #[param(
+        pattern = r"^[a-z][a-z0-9_]*(\.[a-z][a-z0-9_]*)+(\+[a-z][a-z0-9_]*(\.[a-z][a-z0-9_]*)+)*$"
+    )]
     pub field: String,
     /// json (default, or csv with `Accept: text/csv`), md or csv.
     #[param(inline)]

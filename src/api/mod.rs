@@ -1275,11 +1275,26 @@ async fn table_field(
     .into_keys()
     .chain(runs.iter().flat_map(|r| r.params.keys().cloned()))
     .collect();
-    if let Some(part) = q.field.split('+').find(|p| !known.contains(*p)) {
+    let well_formed = |p: &str| {
+        p.split('.').count() > 1
+            && p.split('.').all(|seg| {
+                seg.starts_with(|c: char| c.is_ascii_lowercase())
+                    && seg
+                        .chars()
+                        .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+            })
+    };
+    if let Some(part) = q.field.split('+').find(|p| !well_formed(p)) {
         return Err(bad(
             "field",
-            format!("`{part}` is not a run-spec field (tables are of dotted fields such as intruder.radius)"),
+            format!("`{part}` is not a dotted field path such as intruder.radius"),
         ));
+    }
+    if let Some(part) = q.field.split('+').find(|p| !known.contains(*p)) {
+        return Err(ApiError::NotFound(format!(
+            "`{part}` is no run-spec field of sweep {}: there is no table of it",
+            q.sweep
+        )));
     }
     let mut table = field_table_by(&runs, &q.field, q.estimator.unwrap_or_default());
     if let Some(r) = replicates_of(&st, q.sweep).await? {
