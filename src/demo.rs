@@ -14,6 +14,9 @@ use crate::report::sweep::write_sweep_report;
 use crate::report::ReportError;
 use crate::store::{Role, Store, StoreError};
 use indicatif::{ProgressBar, ProgressStyle};
+
+/// How often the demo prints a plain progress line when stdout is not a terminal.
+const PLAIN_PROGRESS_EVERY: Duration = Duration::from_secs(5);
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::time::{Duration, Instant};
@@ -240,6 +243,9 @@ async fn drive(
     }
     let interrupted = tokio::signal::ctrl_c();
     tokio::pin!(interrupted);
+    // where stdout is a log file or a pipe, a plain line every few seconds says the same
+    let plain = !std::io::IsTerminal::is_terminal(&std::io::stdout());
+    let mut last_line: Option<Instant> = None;
     loop {
         tokio::select! {
             _ = &mut interrupted => {
@@ -274,6 +280,16 @@ async fn drive(
             .eta_s
             .map_or(String::new(), |e| format!("sweep ETA {e:.0} s; "));
         bar.set_message(format!("{eta}{}", active.join("; ")));
+        if plain && last_line.is_none_or(|t| t.elapsed() >= PLAIN_PROGRESS_EVERY) {
+            last_line = Some(Instant::now());
+            println!(
+                "progress: {}/{} runs done after {:.0} s; {eta}{}",
+                c.done,
+                s.runs,
+                t0.elapsed().as_secs_f64(),
+                active.join("; ")
+            );
+        }
         if s.finished && s.runs > 0 {
             bar.finish_with_message("all runs finished");
             if c.failed + c.cancelled > 0 {

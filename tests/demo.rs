@@ -21,6 +21,13 @@ fn quick_demo_runs_to_the_end_and_writes_a_report() {
         String::from_utf8_lossy(&o.stderr)
     );
     assert!(stdout.contains("K(μ) table"), "{stdout}");
+    // stdout is a pipe here, as in `demsweep demo > demo.log`: plain progress lines in it
+    assert!(
+        stdout
+            .lines()
+            .any(|l| l.starts_with("progress: ") && l.contains("runs done after")),
+        "{stdout}"
+    );
     let report = dir.join("report");
     let html = std::fs::read_to_string(report.join("index.html")).unwrap();
     assert!(html.contains("<svg") && html.contains("K(μ)"));
