@@ -83,6 +83,23 @@ pub struct SweepSpecBody {
     /// Values added to one numeric grid axis where k bends or where the break of k lies.
     #[serde(default)]
     refine: Option<RefineBody>,
+    /// The deep window of the primary slope for this sweep's tables and decisions.
+    #[serde(default)]
+    fit: Option<FitWindowBody>,
+}
+
+/// `fit` of a sweep body: the window x = h/R̃ of the primary slope (a bound left out keeps
+/// its default, max(0.15, d/R̃) and L/R̃).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)] // the schema only, as SweepSpecBody
+pub struct FitWindowBody {
+    /// Lowest x fitted, ≥ 0.
+    #[schema(minimum = 0.0)]
+    x_min: Option<f64>,
+    /// Highest x fitted, > x_min.
+    #[schema(minimum = 0.0)]
+    x_max: Option<f64>,
 }
 
 /// `refine` of a sweep body: when every run has ended, values are added to the grid axis

@@ -46,6 +46,42 @@ pub struct SweepSpec {
     /// count (README "Refining an axis").
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub refine: Option<Refine>,
+    /// The deep window of the primary slope for this sweep's tables and decisions (x = h/R̃;
+    /// defaults max(0.15, d/R̃) and L/R̃; docs/model.md "Estimators").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit: Option<FitWindow>,
+}
+
+/// `[fit]`: the window x = h/R̃ (surface origin) of a sweep's fits; a bound left out keeps
+/// its default.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FitWindow {
+    /// Lowest x fitted (≥ 0).
+    pub x_min: Option<f64>,
+    /// Highest x fitted (> x_min).
+    pub x_max: Option<f64>,
+}
+
+impl FitWindow {
+    fn check(&self) -> Result<(), SweepError> {
+        for (field, v) in [("fit.x_min", self.x_min), ("fit.x_max", self.x_max)] {
+            if let Some(v) = v {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(SweepError::new(field, "must be a finite number >= 0"));
+                }
+            }
+        }
+        if let (Some(lo), Some(hi)) = (self.x_min, self.x_max) {
+            if lo >= hi {
+                return Err(SweepError::new(
+                    "fit.x_max",
+                    "must be greater than fit.x_min",
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// `[refine]`: when every run of the sweep has ended, values are added to the grid axis
@@ -450,6 +486,9 @@ impl SweepSpec {
                     ),
                 ));
             }
+        }
+        if let Some(w) = &self.fit {
+            w.check()?;
         }
         let n = self.run_count();
         if let Some(r) = &self.replicates {

@@ -631,6 +631,52 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
     ]))
     .unwrap();
     assert_eq!(two["estimator"], "two-segment");
+    // A sweep's [fit] window: the same runs (all from the cache), its tables refitted in
+    // x = h/R̃ in [1.0, 1.7], as `demsweep fit --x-min 1.0 --x-max 1.7` fits the curve.
+    let (code, windowed) = srv.post(
+        "/api/v1/sweeps",
+        &srv.submit,
+        &json!({ "name": "window", "base": base(0.05),
+                 "grid": { "material.friction_pp": [0.2, 0.4, 0.6, 0.8] },
+                 "fit": { "x_min": 1.0, "x_max": 1.7 } }),
+    );
+    assert_eq!(
+        (code, windowed["cached"].clone()),
+        (201, json!(4)),
+        "{windowed}"
+    );
+    let local_window: Value = serde_json::from_str(&cli(&[
+        "fit",
+        folder.join("curve.csv").to_str().unwrap(),
+        "--spec",
+        folder.to_str().unwrap(),
+        "--x-min",
+        "1.0",
+        "--x-max",
+        "1.7",
+    ]))
+    .unwrap();
+    let k_window = local_window["deep"]["k"].as_f64().unwrap();
+    assert_ne!(k_window, k_run, "another window, another slope");
+    let t = srv.get(&format!("/api/v1/tables/k-mu?sweep={}", windowed["id"]));
+    let row = t["series"][0]["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["mu"].as_f64() == Some(mu))
+        .unwrap()
+        .clone();
+    assert_eq!(row["k"]["mean"].as_f64(), Some(k_window), "{row}");
+    let (code, bad_window) = srv.post(
+        "/api/v1/sweeps",
+        &srv.submit,
+        &json!({ "name": "w", "base": base(0.05), "fit": { "x_min": 2.0, "x_max": 1.0 } }),
+    );
+    assert_eq!(
+        (code, bad_window["field"].clone()),
+        (422, json!("fit.x_max")),
+        "{bad_window}"
+    );
     // Parameter filters on the run list.
     let one = srv.get(&format!("/api/v1/runs?sweep={id}&material.friction_pp=0.6"));
     assert_eq!(one["total"], 1, "{one}");
@@ -659,7 +705,7 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
 
     let metrics = srv.http("GET", "/metrics", None, None).unwrap().1;
     assert!(
-        metrics.contains("demsweep_runs{state=\"done\"} 8"),
+        metrics.contains("demsweep_runs{state=\"done\"} 12"),
         "{metrics}"
     );
     assert!(

@@ -6,7 +6,7 @@ pub mod refit;
 mod schedule;
 
 use crate::analysis::table::Table as _;
-use crate::analysis::{field_table_by, k_mu_table_by, CurveFit, RunSummary};
+use crate::analysis::{field_table_by, k_mu_table_by, RunSummary};
 use crate::curve::Curve;
 use crate::protocol::{
     default_limit, CheckpointQuery, ClaimRequest, CompleteReply, CompleteRequest, CurveView,
@@ -1141,16 +1141,6 @@ async fn get_curve(
 
 // ------------------------------------------------------------------------ tables
 
-/// A stored fit: `None` for a run without a result or whose curve could not be fitted (the
-/// tables count it); a text that is no fit at all is a corrupt store, never dropped.
-fn stored_fit(text: Option<&str>) -> ApiResult<Option<CurveFit>> {
-    let outcome = text
-        .map(serde_json::from_str::<FitOutcome>)
-        .transpose()
-        .map_err(StoreError::from)?;
-    Ok(outcome.and_then(FitOutcome::into_fit))
-}
-
 /// A body must say it is JSON when it says what it is (no `Content-Type` is taken as JSON,
 /// as curl sends none by default).
 fn require_json(headers: &HeaderMap) -> ApiResult<()> {
@@ -1175,8 +1165,12 @@ fn require_json(headers: &HeaderMap) -> ApiResult<()> {
 
 /// The sweep's done runs as the tables see them.
 async fn summaries(st: &AppState, sweep: i64) -> ApiResult<Vec<RunSummary>> {
-    st.store.get_sweep(sweep).await?;
+    let row = st.store.get_sweep(sweep).await?;
+    let spec =
+        SweepSpec::from_json(&row.spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
     let rows = st.store.list_runs(sweep, Some("done")).await?;
+    // the fits the sweep reads: stored, or refitted in its `[fit]` window
+    let mut fits = refit::sweep_fits(&st.store, sweep, &spec, 0, i64::MAX).await?;
     // parsing every stored spec and fit is CPU work: off the async threads, so that a big
     // sweep's table cannot stall heartbeats and claims
     blocking(move || {
@@ -1184,7 +1178,7 @@ async fn summaries(st: &AppState, sweep: i64) -> ApiResult<Vec<RunSummary>> {
         for r in rows {
             let spec =
                 RunSpec::from_json(&r.spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
-            let fit = stored_fit(r.fit_json.as_deref())?;
+            let fit = fits.remove(&r.idx).flatten();
             out.push(
                 RunSummary::from_spec(&spec, fit).map_err(|e| ApiError::Internal(e.to_string()))?,
             );

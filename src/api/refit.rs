@@ -1,14 +1,18 @@
 //! The service's fits: one function fits a stored or uploaded curve with the defaults every
 //! table reads, and at start the server refits every stored result whose fit was made by
 //! older estimators ([`crate::analysis::FIT_VERSION`]), so that a served table never mixes
-//! estimators. CPU work: both run on blocking threads, never on the async runtime's.
+//! estimators; a sweep with a `[fit]` window reads its runs refitted in that window
+//! ([`sweep_fits`]). CPU work: all run on blocking threads, never on the async runtime's.
 
-use super::ServeError;
+use super::{ApiError, ApiResult, ServeError};
+use crate::analysis::CurveFit;
 use crate::analysis::{fit_curve, FitOptions, FitOutcome, Normalisation, FIT_VERSION};
 use crate::curve::Curve;
 use crate::runner::RunRecord;
 use crate::spec::RunSpec;
 use crate::store::{Store, StoreError};
+use crate::sweep::SweepSpec;
+use std::collections::BTreeMap;
 
 /// Results refitted per batch (one blocking task and one read of the store a batch).
 const REFIT_BATCH: i64 = 64;
@@ -20,9 +24,65 @@ pub fn fit_run(spec: &RunSpec, curve: &Curve, phi: f64) -> FitOutcome {
         .into()
 }
 
+/// The fits of sweep `sweep_id`'s done runs with index in [lo, hi), by index, as its tables
+/// and decisions read them: the stored fits, or with the sweep's `[fit]` window each curve
+/// refitted in that window (on a blocking thread). `None`: the curve could not be fitted.
+pub async fn sweep_fits(
+    store: &Store,
+    sweep_id: i64,
+    sweep: &SweepSpec,
+    lo: i64,
+    hi: i64,
+) -> ApiResult<BTreeMap<i64, Option<CurveFit>>> {
+    let rows = store
+        .done_results(sweep_id, lo, hi, sweep.fit.is_some())
+        .await?;
+    let Some(window) = sweep.fit else {
+        return rows
+            .into_iter()
+            .map(|r| {
+                let fit: FitOutcome =
+                    serde_json::from_str(&r.fit_json).map_err(StoreError::from)?;
+                Ok((r.idx, fit.into_fit()))
+            })
+            .collect();
+    };
+    let options = FitOptions {
+        x_min: window.x_min,
+        x_max: window.x_max,
+        ..FitOptions::default()
+    };
+    tokio::task::spawn_blocking(move || {
+        rows.into_iter()
+            .map(|r| {
+                let text = |t: Option<String>| t.unwrap_or_default();
+                let fit = fit_stored_with(
+                    &text(r.spec_json),
+                    &text(r.metrics_json),
+                    &text(r.curve_csv),
+                    &options,
+                );
+                (r.idx, fit.into_fit())
+            })
+            .collect()
+    })
+    .await
+    .map_err(|e| ApiError::Internal(e.to_string()))
+}
+
 /// The fit of one stored result from its stored texts; an unreadable text is a failed fit
 /// that says which.
 fn fit_stored(spec_json: &str, metrics_json: &str, curve_csv: &str) -> FitOutcome {
+    fit_stored_with(spec_json, metrics_json, curve_csv, &FitOptions::default())
+}
+
+/// [`fit_stored`] with other options (a sweep's `[fit]` window).
+fn fit_stored_with(
+    spec_json: &str,
+    metrics_json: &str,
+    curve_csv: &str,
+    options: &FitOptions,
+) -> FitOutcome {
     let parsed = RunSpec::from_json(spec_json)
         .map_err(|e| format!("stored spec: {e}"))
         .and_then(|spec| {
@@ -32,7 +92,11 @@ fn fit_stored(spec_json: &str, metrics_json: &str, curve_csv: &str) -> FitOutcom
             Ok((spec, record, curve))
         });
     match parsed {
-        Ok((spec, record, curve)) => fit_run(&spec, &curve, record.metrics.solid_fraction),
+        Ok((spec, record, curve)) => {
+            Normalisation::from_spec(&spec, Some(record.metrics.solid_fraction))
+                .and_then(|norm| fit_curve(&curve, &norm, options))
+                .into()
+        }
         Err(error) => FitOutcome::Error { error },
     }
 }
