@@ -57,11 +57,6 @@ impl FitModel {
         }
     }
 
-    /// Whether the model takes lg F* (and so must drop F ≤ 0).
-    pub fn logs_force(self) -> bool {
-        !matches!(self, FitModel::Linear)
-    }
-
     /// Axis names of the fit's coordinates (u, v), for plots.
     pub fn axis_names(self) -> (&'static str, &'static str) {
         match self {

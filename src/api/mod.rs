@@ -486,12 +486,6 @@ pub async fn shutdown_signal() {
     tokio::select! { _ = ctrl_c => {}, _ = term => {} }
 }
 
-/// The OpenAPI document of the API, as the server serves it at `/api/v1/openapi.json`
-/// (generated from the routes: see [`router`]).
-pub fn openapi_document() -> utoipa::openapi::OpenApi {
-    api_routes().split_for_parts().1
-}
-
 /// Every route, registered through utoipa so that none exists without its entry in the
 /// document (paths, parameters, bodies, status codes, schemas, security). The routes under
 /// `/api/v1` sit in one sub-router per role, checked by a layer before any extractor runs:
@@ -528,8 +522,8 @@ fn api_routes() -> OpenApiRouter<AppState> {
         .nest("/api/v1", api)
 }
 
-/// The router and its OpenAPI document; public for tests that drive it in process.
-pub fn router(st: AppState) -> (Router, utoipa::openapi::OpenApi) {
+/// The router and its OpenAPI document (served at `/api/v1/openapi.json`).
+fn router(st: AppState) -> (Router, utoipa::openapi::OpenApi) {
     let (routes, doc) = api_routes().split_for_parts();
     let served = Arc::new(doc.clone());
     let app = routes
