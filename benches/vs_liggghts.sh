@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # demsweep bench against LIGGGHTS 3.8 on the same bed, alternating the two (A B A B …) and
-# quoting medians, as issue 6 asks.
+# quoting medians.
 # usage: benches/vs_liggghts.sh [threads=1] [rounds=3] [steps=20000]
 # DEMSWEEP_ARGS adds options to `demsweep bench` (e.g. "--skin 0.001", LIGGGHTS' skin).
 # Needs the release binary (cargo build --release) and LIGGGHTS_BENCH: the LIGGGHTS bench

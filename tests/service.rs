@@ -429,6 +429,15 @@ fn hostile_requests_are_refused_or_bounded_with_a_json_error() {
     );
 }
 
+/// The row of friction `mu` in the first series of a K(μ) table.
+fn k_mu_row(table: &Value, mu: f64) -> Value {
+    table["series"][0]["rows"]
+        .as_array()
+        .and_then(|rows| rows.iter().find(|r| r["mu"].as_f64() == Some(mu)))
+        .unwrap_or_else(|| panic!("no row for mu {mu}: {table}"))
+        .clone()
+}
+
 fn base(velocity: f64) -> Value {
     json!({
         "bed": { "width": 0.026, "length": 0.026, "height": 0.022, "seed": 5 },
@@ -583,13 +592,7 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
     let mu = served["params"]["material.friction_pp"].as_f64().unwrap();
     let served_table = srv.get(&format!("/api/v1/tables/k-mu?sweep={id}"));
     assert_eq!(served_table["estimator"], "deep", "{served_table}");
-    let row = served_table["series"][0]["rows"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|r| r["mu"].as_f64() == Some(mu))
-        .unwrap()
-        .clone();
+    let row = k_mu_row(&served_table, mu);
     assert_eq!(row["k"]["mean"].as_f64(), Some(k_run), "{row}");
     let local_table: Value = serde_json::from_str(&cli(&[
         "table",
@@ -659,13 +662,7 @@ fn end_to_end_two_workers_k_mu_table_csv_curves_and_cache() {
     let k_window = local_window["deep"]["k"].as_f64().unwrap();
     assert_ne!(k_window, k_run, "another window, another slope");
     let t = srv.get(&format!("/api/v1/tables/k-mu?sweep={}", windowed["id"]));
-    let row = t["series"][0]["rows"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|r| r["mu"].as_f64() == Some(mu))
-        .unwrap()
-        .clone();
+    let row = k_mu_row(&t, mu);
     assert_eq!(row["k"]["mean"].as_f64(), Some(k_window), "{row}");
     let (code, bad_window) = srv.post(
         "/api/v1/sweeps",

@@ -1164,7 +1164,7 @@ async fn summaries(st: &AppState, sweep: i64) -> ApiResult<Vec<RunSummary>> {
         SweepSpec::from_json(&row.spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
     let rows = st.store.list_runs(sweep, Some("done")).await?;
     // the fits the sweep reads: stored, or refitted in its `[fit]` window
-    let mut fits = refit::sweep_fits(&st.store, sweep, &spec, 0, i64::MAX).await?;
+    let mut fits = refit::SweepFits::load(&st.store, sweep, &spec, 0, i64::MAX).await?;
     // parsing every stored spec and fit is CPU work: off the async threads, so that a big
     // sweep's table cannot stall heartbeats and claims
     blocking(move || {
@@ -1172,7 +1172,7 @@ async fn summaries(st: &AppState, sweep: i64) -> ApiResult<Vec<RunSummary>> {
         for r in rows {
             let spec =
                 RunSpec::from_json(&r.spec_json).map_err(|e| ApiError::Internal(e.to_string()))?;
-            let fit = fits.remove(&r.idx).flatten();
+            let fit = fits.take(r.idx, r.fit_json.as_deref())?;
             out.push(
                 RunSummary::from_spec(&spec, fit).map_err(|e| ApiError::Internal(e.to_string()))?,
             );

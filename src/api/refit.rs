@@ -2,7 +2,7 @@
 //! table reads, and at start the server refits every stored result whose fit was made by
 //! older estimators ([`crate::analysis::FIT_VERSION`]), so that a served table never mixes
 //! estimators; a sweep with a `[fit]` window reads its runs refitted in that window
-//! ([`sweep_fits`]). CPU work: all run on blocking threads, never on the async runtime's.
+//! ([`SweepFits`]). CPU work: all run on blocking threads, never on the async runtime's.
 
 use super::{ApiError, ApiResult, ServeError};
 use crate::analysis::CurveFit;
@@ -24,50 +24,57 @@ pub fn fit_run(spec: &RunSpec, curve: &Curve, phi: f64) -> FitOutcome {
         .into()
 }
 
-/// The fits of sweep `sweep_id`'s done runs with index in [lo, hi), by index, as its tables
-/// and decisions read them: the stored fits, or with the sweep's `[fit]` window each curve
-/// refitted in that window (on a blocking thread). `None`: the curve could not be fitted.
-pub async fn sweep_fits(
-    store: &Store,
-    sweep_id: i64,
-    sweep: &SweepSpec,
-    lo: i64,
-    hi: i64,
-) -> ApiResult<BTreeMap<i64, Option<CurveFit>>> {
-    let rows = store
-        .done_results(sweep_id, lo, hi, sweep.fit.is_some())
-        .await?;
-    let Some(window) = sweep.fit else {
-        return rows
-            .into_iter()
-            .map(|r| {
-                let fit: FitOutcome =
-                    serde_json::from_str(&r.fit_json).map_err(StoreError::from)?;
-                Ok((r.idx, fit.into_fit()))
-            })
-            .collect();
-    };
-    let options = FitOptions {
-        x_min: window.x_min,
-        x_max: window.x_max,
-        ..FitOptions::default()
-    };
-    tokio::task::spawn_blocking(move || {
-        rows.into_iter()
-            .map(|r| {
-                let text = |t: Option<String>| t.unwrap_or_default();
-                let fit = fit_stored_with(
-                    &text(r.spec_json),
-                    &text(r.metrics_json),
-                    &text(r.curve_csv),
-                    &options,
-                );
-                (r.idx, fit.into_fit())
-            })
-            .collect()
-    })
-    .await
-    .map_err(|e| ApiError::Internal(e.to_string()))
+/// The fits a sweep's tables and decisions read: each run's stored fit, or with the
+/// sweep's `[fit]` window its curve refitted in that window (read once, on a blocking
+/// thread, only for a windowed sweep).
+pub struct SweepFits(Option<BTreeMap<i64, Option<CurveFit>>>);
+
+impl SweepFits {
+    /// The refits of sweep `sweep_id`'s done runs with index in [lo, hi), when it has a
+    /// window; nothing is read otherwise.
+    pub async fn load(
+        store: &Store,
+        sweep_id: i64,
+        sweep: &SweepSpec,
+        lo: i64,
+        hi: i64,
+    ) -> ApiResult<Self> {
+        let Some(window) = sweep.fit else {
+            return Ok(SweepFits(None));
+        };
+        let rows = store.done_results(sweep_id, lo, hi).await?;
+        let options = FitOptions {
+            x_min: window.x_min,
+            x_max: window.x_max,
+            ..FitOptions::default()
+        };
+        let fits = tokio::task::spawn_blocking(move || {
+            rows.into_iter()
+                .map(|r| {
+                    let fit =
+                        fit_stored_with(&r.spec_json, &r.metrics_json, &r.curve_csv, &options);
+                    (r.idx, fit.into_fit())
+                })
+                .collect()
+        })
+        .await
+        .map_err(|e| ApiError::Internal(e.to_string()))?;
+        Ok(SweepFits(Some(fits)))
+    }
+
+    /// The fit of run `idx`, whose stored fit is `stored`: `None` for a run without a result
+    /// or whose curve could not be fitted; a stored text that is no fit at all is a corrupt
+    /// store, never dropped.
+    pub fn take(&mut self, idx: i64, stored: Option<&str>) -> ApiResult<Option<CurveFit>> {
+        if let Some(refits) = &mut self.0 {
+            return Ok(refits.remove(&idx).flatten());
+        }
+        let outcome = stored
+            .map(serde_json::from_str::<FitOutcome>)
+            .transpose()
+            .map_err(StoreError::from)?;
+        Ok(outcome.and_then(FitOutcome::into_fit))
+    }
 }
 
 /// The fit of one stored result from its stored texts; an unreadable text is a failed fit

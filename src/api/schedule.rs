@@ -18,6 +18,7 @@
 //! interleave with everyone else's. Errors are logged and the decision dropped: the run's
 //! end stands whatever happens here.
 
+use super::refit::SweepFits;
 use super::{ApiError, ApiResult, AppState};
 use crate::protocol::RunState;
 use crate::store::StoreError;
@@ -115,12 +116,15 @@ async fn replicate_point(
             .iter()
             .filter(|(_, s, _)| matches!(s, RunState::Queued | RunState::Leased))
             .count();
-        let fits = super::refit::sweep_fits(&st.store, sweep_id, sweep, lo, hi).await?;
-        let values: Vec<f64> = fits
-            .values()
-            .flatten()
-            .filter_map(|fit| rep.target.of(fit))
-            .collect();
+        let mut fits = SweepFits::load(&st.store, sweep_id, sweep, lo, hi).await?;
+        let mut values = Vec::new();
+        for (idx, state, fit) in &runs {
+            if *state == RunState::Done {
+                if let Some(fit) = fits.take(*idx, fit.as_deref())? {
+                    values.extend(rep.target.of(&fit));
+                }
+            }
+        }
         let done = crate::analysis::stats::Summary::of(values);
         let next = runs.iter().map(|r| r.0 - lo + 1).max().unwrap_or(0) as usize;
         match decide(&done, open, next, &rep.rule()) {
@@ -172,7 +176,7 @@ async fn refine(st: &AppState, sweep_id: i64, sweep: &crate::sweep::SweepSpec) -
         }
         // the lines: runs by their parameters but the axis and the seed
         let mut lines: BTreeMap<String, Line> = BTreeMap::new();
-        let mut fits = super::refit::sweep_fits(&st.store, sweep_id, sweep, 0, i64::MAX).await?;
+        let mut fits = SweepFits::load(&st.store, sweep_id, sweep, 0, i64::MAX).await?;
         for r in st.store.list_runs(sweep_id, Some("done")).await? {
             let mut params: BTreeMap<String, Value> =
                 serde_json::from_str(&r.params_json).map_err(StoreError::from)?;
@@ -180,7 +184,7 @@ async fn refine(st: &AppState, sweep_id: i64, sweep: &crate::sweep::SweepSpec) -
                 continue;
             };
             params.remove(crate::analysis::table::SEED_FIELD);
-            let fit = fits.remove(&r.idx).flatten();
+            let fit = fits.take(r.idx, r.fit_json.as_deref())?;
             if let Some(e) = fit.and_then(|f| f.estimate(crate::analysis::Estimator::Deep)) {
                 let key = serde_json::to_string(&params).map_err(StoreError::from)?;
                 lines.entry(key).or_default().push((x, e.k));

@@ -139,15 +139,13 @@ pub struct Counts {
     pub pending: i64,
 }
 
-/// A done run's result as `Store::done_results` reads it.
+/// A done run's result as a refit needs it (`Store::done_results`).
 #[derive(Debug, Clone)]
 pub struct DoneResult {
     pub idx: i64,
-    pub fit_json: String,
-    /// With `inputs`: what a refit needs.
-    pub spec_json: Option<String>,
-    pub metrics_json: Option<String>,
-    pub curve_csv: Option<String>,
+    pub spec_json: String,
+    pub metrics_json: String,
+    pub curve_csv: String,
 }
 
 /// A run's row with its result (when it has one).
@@ -608,39 +606,29 @@ impl Store {
 
     /// The runs of a sweep with index in `lo..hi` (one point's replicates): (index, state,
     /// fit JSON of its result).
-    /// The done runs of sweep `sweep_id` with index in [lo, hi), each as (index, fit JSON,
-    /// and with `inputs` the run spec JSON, run.json and curve CSV of its result).
-    pub async fn done_results(
-        &self,
-        sweep_id: i64,
-        lo: i64,
-        hi: i64,
-        inputs: bool,
-    ) -> Result<Vec<DoneResult>> {
+    /// What a refit of sweep `sweep_id`'s done runs with index in [lo, hi) needs: each run's
+    /// index, spec JSON, run.json and curve CSV, by index.
+    pub async fn done_results(&self, sweep_id: i64, lo: i64, hi: i64) -> Result<Vec<DoneResult>> {
         let rows = sqlx::query(
-            "SELECT r.idx, res.fit_json, \
-             CASE WHEN ?4 THEN sp.spec_json END, CASE WHEN ?4 THEN res.metrics_json END, \
-             CASE WHEN ?4 THEN c.csv END \
+            "SELECT r.idx, sp.spec_json, res.metrics_json, c.csv \
              FROM runs r JOIN results res ON res.id = r.result_id \
              JOIN run_specs sp ON sp.spec_hash = r.spec_hash \
-             LEFT JOIN curves c ON c.result_id = res.id \
-             WHERE r.sweep_id = ?1 AND r.state = 'done' AND r.idx >= ?2 AND r.idx < ?3 \
+             JOIN curves c ON c.result_id = res.id \
+             WHERE r.sweep_id = ? AND r.state = 'done' AND r.idx >= ? AND r.idx < ? \
              ORDER BY r.idx",
         )
         .bind(sweep_id)
         .bind(lo)
         .bind(hi)
-        .bind(inputs)
         .fetch_all(&self.pool)
         .await?;
         rows.iter()
             .map(|r| {
                 Ok(DoneResult {
                     idx: r.try_get(0)?,
-                    fit_json: r.try_get(1)?,
-                    spec_json: r.try_get(2)?,
-                    metrics_json: r.try_get(3)?,
-                    curve_csv: r.try_get(4)?,
+                    spec_json: r.try_get(1)?,
+                    metrics_json: r.try_get(2)?,
+                    curve_csv: r.try_get(3)?,
                 })
             })
             .collect()
